@@ -1,0 +1,15 @@
+"""mjx_dlo: MultiAC6 deformable-linear-object manipulation in JAX on MuJoCo flex.
+
+``mjx_dlo.sim`` is the simulator (a pure-JAX flex engine equal to MuJoCo's C engine, and MuJoCo's C engine
+itself as a second backend). Importing the package enables JAX's float64 mode, which the flex solve needs;
+networks and observations elsewhere in the package are kept float32 explicitly.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from mjx_dlo import flex, robot, scene, sim  # noqa: E402
+
+__version__ = "0.1.0"
+__all__ = ["flex", "robot", "scene", "sim", "__version__"]

@@ -1,0 +1,371 @@
+"""MuJoCo 4's flex elasticity and ``discrete`` integrator in pure JAX, plus a static-equilibrium solver.
+
+Everything here reads a :class:`FlexModel`, extracted by :mod:`mjx_dlo.scene` from the MjModel that MuJoCo
+compiled (per-tetrahedron stiffness ``m.flex_stiffness``, rest geometry, masses, gravity, damping): no
+material constant is rebuilt in Python. All functions are pure, float64, and ``jit`` / ``vmap`` / ``grad``-able.
+
+Vertex layout (set by :mod:`mjx_dlo.scene`): vertices are ordered layer by layer along the bar's axis,
+``n_per`` vertices per layer. Layer 0 is pinned (the clamp), the last layer is held by the gripper
+(kinematic), the layers in between are free. Tetrahedra join only adjacent layers, so the Hessian restricted
+to the free vertices is block-tridiagonal with ``n_free_layers`` blocks of size ``3 n_per``; the linear
+solves below use a block-tridiagonal Cholesky factorisation instead of a dense one.
+
+Equations (MuJoCo 4.0.1, measured against ``d.qfrc_spring`` / ``d.qfrc_damper`` / ``mj_step``):
+for each tetrahedron with edges e = (0,1),(1,2),(2,0),(2,3),(0,3),(1,3), g_e = x_e0 - x_e1,
+s_e = |g_e|^2 - L0_e^2, t = K s, and the elastic force on e0 is -t_e g_e (+t_e g_e on e1); energy 1/4 s^T K s.
+Damping: Ldot_e = g_e.(v_e0 - v_e1)/L_e, s_d = beta (2 L_e Ldot_e - h Ldot_e^2), force -(K s_d)_e g_e.
+``discrete``: (M + (h^2 + h beta) H) a = f - h H v; v+ = v + h a; x+ = x + h v+, with
+H = sum_tets [2 G^T K G + sum_e max(t_e, 0) sigma_e sigma_e^T (x) I3] (positive semi-definite).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+jax.config.update("jax_enable_x64", True)
+
+#: The 6 edges of a tetrahedron, in MuJoCo's order (local vertex pairs).
+TET_EDGES = np.array([[0, 1], [1, 2], [2, 0], [2, 3], [0, 3], [1, 3]], dtype=np.int32)
+
+# sigma_e sigma_e^T for the 6 edges: (6, 4, 4), +1 on (e0, e0), (e1, e1), -1 on the cross terms.
+_SIGMA = np.zeros((6, 4), dtype=np.float64)
+_SIGMA[np.arange(6), TET_EDGES[:, 0]] = 1.0
+_SIGMA[np.arange(6), TET_EDGES[:, 1]] = -1.0
+_SIGMA_OUTER = np.einsum("ep,eq->epq", _SIGMA, _SIGMA)
+
+
+@struct.dataclass
+class FlexModel:
+    """The compiled bar, as the JAX engine needs it. All arrays float64 unless stated.
+
+    Attributes:
+      x0: (nvert, 3) rest positions, m (layer-major order, see module docstring).
+      tets: (ntet, 4) int32 vertex indices of each tetrahedron.
+      stiffness: (ntet, 6, 6) symmetric per-tet edge stiffness K from ``m.flex_stiffness``, N/m^3.
+      rest_sq: (ntet, 6) squared rest length of each tet edge, m^2.
+      mass: (nvert,) vertex masses, kg.
+      gravity: (3,) m/s^2.
+      damping: () Rayleigh coefficient beta, s.
+      timestep: () h of the ``discrete`` integrator, s.
+      hess_index: (ntet, 4, 3, 4, 3) int32 flat index of each local Hessian entry in the concatenated
+        [diagonal blocks, upper off-diagonal blocks, dump] buffer (dump for entries on fixed vertices).
+      n_layers, n_per: static layer count and vertices per layer.
+    """
+
+    x0: jax.Array
+    tets: jax.Array
+    stiffness: jax.Array
+    rest_sq: jax.Array
+    mass: jax.Array
+    gravity: jax.Array
+    damping: jax.Array
+    timestep: jax.Array
+    hess_index: jax.Array
+    n_layers: int = struct.field(pytree_node=False)
+    n_per: int = struct.field(pytree_node=False)
+
+    @property
+    def n_free_layers(self) -> int:
+        return self.n_layers - 2
+
+    @property
+    def block(self) -> int:
+        """Size of one Hessian block: 3 coordinates x vertices per layer."""
+        return 3 * self.n_per
+
+    @property
+    def free(self) -> slice:
+        """Slice of the free vertices in the layer-major vertex order."""
+        return slice(self.n_per, (self.n_layers - 1) * self.n_per)
+
+    @property
+    def held(self) -> slice:
+        """Slice of the gripper-held (top layer) vertices."""
+        return slice((self.n_layers - 1) * self.n_per, self.n_layers * self.n_per)
+
+
+def hessian_scatter_index(tets: np.ndarray, n_layers: int, n_per: int) -> np.ndarray:
+    """Precompute where each local 12x12 tet Hessian entry lands in the block-tridiagonal buffer.
+
+    Returns (ntet, 4, 3, 4, 3) int32; entries coupling to a fixed vertex, or the lower off-diagonal
+    blocks (the transpose of the upper ones), point at the final dump slot.
+    """
+    nf, nb = n_layers - 2, 3 * n_per
+    n_diag = nf * nb * nb
+    dump = n_diag + max(nf - 1, 0) * nb * nb
+    layer = tets // n_per - 1  # free-layer index of each tet vertex (-1 pinned, nf held)
+    local = tets % n_per
+    lp = layer[:, :, None, None, None]
+    lq = layer[:, None, None, :, None]
+    row = 3 * local[:, :, None, None, None] + np.arange(3)[None, None, :, None, None]
+    col = 3 * local[:, None, None, :, None] + np.arange(3)[None, None, None, None, :]
+    inside = (lp >= 0) & (lp < nf) & (lq >= 0) & (lq < nf)
+    diag = lp * nb * nb + row * nb + col
+    upper = n_diag + lp * nb * nb + row * nb + col
+    idx = np.where(inside & (lp == lq), diag, np.where(inside & (lq == lp + 1), upper, dump))
+    return np.broadcast_to(idx, (len(tets), 4, 3, 4, 3)).astype(np.int32)
+
+
+# --------------------------------------------------------------------------- forces and energy
+
+
+def _edges(fm: FlexModel, x: jax.Array) -> jax.Array:
+    """Edge vectors g_e = x_e0 - x_e1 of every tet: (ntet, 6, 3), m."""
+    xt = x[fm.tets]  # (ntet, 4, 3)
+    return xt[:, TET_EDGES[:, 0]] - xt[:, TET_EDGES[:, 1]]
+
+
+def _tension(fm: FlexModel, g: jax.Array) -> jax.Array:
+    """t = K s per tet edge: (ntet, 6), N/m."""
+    s = jnp.sum(g * g, axis=-1) - fm.rest_sq
+    return jnp.einsum("tef,tf->te", fm.stiffness, s)
+
+
+def _scatter_edges(fm: FlexModel, fe: jax.Array, nvert: int) -> jax.Array:
+    """Vertex forces from per-edge forces fe (ntet, 6, 3) acting on e1 (and -fe on e0): (nvert, 3)."""
+    ids = fm.tets[:, TET_EDGES]  # (ntet, 6, 2)
+    out = jnp.zeros((nvert, 3), fe.dtype)
+    out = out.at[ids[..., 0]].add(-fe)
+    return out.at[ids[..., 1]].add(fe)
+
+
+def elastic_force(fm: FlexModel, x: jax.Array) -> jax.Array:
+    """Elastic force on every vertex, (nvert, 3) N; equals MuJoCo's ``d.qfrc_spring``."""
+    g = _edges(fm, x)
+    return _scatter_edges(fm, _tension(fm, g)[..., None] * g, x.shape[0])
+
+
+def damping_force(fm: FlexModel, x: jax.Array, v: jax.Array) -> jax.Array:
+    """Rayleigh damping force (nvert, 3) N at positions x (m), velocities v (m/s); equals ``d.qfrc_damper``."""
+    g = _edges(fm, x)
+    vt = v[fm.tets]
+    dv = vt[:, TET_EDGES[:, 0]] - vt[:, TET_EDGES[:, 1]]
+    length = jnp.sqrt(jnp.sum(g * g, axis=-1))
+    ldot = jnp.sum(g * dv, axis=-1) / length
+    sd = fm.damping * (2.0 * length * ldot - fm.timestep * ldot**2)
+    td = jnp.einsum("tef,tf->te", fm.stiffness, sd)
+    return _scatter_edges(fm, td[..., None] * g, x.shape[0])
+
+
+def gravity_force(fm: FlexModel) -> jax.Array:
+    """Weight of every vertex, (nvert, 3) N."""
+    return fm.mass[:, None] * fm.gravity[None, :]
+
+
+def energy(fm: FlexModel, x: jax.Array) -> jax.Array:
+    """Potential energy (elastic 1/4 s^T K s plus gravity), J. Its negative gradient is the total force."""
+    g = _edges(fm, x)
+    s = jnp.sum(g * g, axis=-1) - fm.rest_sq
+    elastic = 0.25 * jnp.einsum("te,tef,tf->", s, fm.stiffness, s)
+    return elastic - jnp.sum(fm.mass[:, None] * fm.gravity[None, :] * x)
+
+
+# --------------------------------------------------------------------------- the matrix H
+
+
+def _local_hessian(fm: FlexModel, x: jax.Array, compressive: float = 0.0) -> jax.Array:
+    """Per-tet 12x12 Hessian blocks: (ntet, 4, 3, 4, 3), N/m.
+
+    ``compressive=0`` gives MuJoCo's H (Gauss-Newton plus the tensile part of the geometric term, positive
+    semi-definite); ``compressive=1`` the exact Hessian of :func:`energy` (may be indefinite).
+    """
+    g = _edges(fm, x)
+    t = _tension(fm, g)
+    # G[t, e, p, :] = sigma_e[p] g_e
+    gmat = _SIGMA[None, :, :, None] * g[:, :, None, :]  # (ntet, 6, 4, 3)
+    gn = 2.0 * jnp.einsum("tepi,tef,tfqj->tpiqj", gmat, fm.stiffness, gmat)
+    tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
+    geo = jnp.einsum("te,epq->tpq", tg, _SIGMA_OUTER)
+    return gn + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
+
+
+def hessian_blocks(fm: FlexModel, x: jax.Array, compressive: float = 0.0) -> tuple[jax.Array, jax.Array]:
+    """H restricted to the free vertices, as block-tridiagonal blocks (``compressive``: see _local_hessian).
+
+    Returns:
+      diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
+      upper: (n_free_layers - 1, 3 n_per, 3 n_per) blocks H[k, k+1] (H[k+1, k] is their transpose).
+    """
+    nf, nb = fm.n_free_layers, fm.block
+    n_diag = nf * nb * nb
+    buf = jnp.zeros(n_diag + (nf - 1) * nb * nb + 1, x.dtype)
+    buf = buf.at[fm.hess_index.reshape(-1)].add(_local_hessian(fm, x, compressive).reshape(-1))
+    return buf[:n_diag].reshape(nf, nb, nb), buf[n_diag:-1].reshape(nf - 1, nb, nb)
+
+
+def hessian_matvec(fm: FlexModel, x: jax.Array, u: jax.Array) -> jax.Array:
+    """H u over all vertices (fixed ones included), without forming H: (nvert, 3)."""
+    g = _edges(fm, x)
+    t = _tension(fm, g)
+    ut = u[fm.tets]
+    du = ut[:, TET_EDGES[:, 0]] - ut[:, TET_EDGES[:, 1]]  # (ntet, 6, 3)
+    y = 2.0 * jnp.einsum("tef,tf->te", fm.stiffness, jnp.sum(g * du, axis=-1))
+    # sum_e y_e G_e^T  +  sum_e max(t_e, 0) sigma_e (sigma_e . u): both act on e0 with +, e1 with -.
+    fe = y[..., None] * g + jnp.maximum(t, 0.0)[..., None] * du
+    return -_scatter_edges(fm, fe, x.shape[0])
+
+
+# --------------------------------------------------------------------------- block-tridiagonal solve
+
+
+def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Cholesky factor of a symmetric positive-definite block-tridiagonal matrix.
+
+    Args:
+      diag: (n, b, b) diagonal blocks; upper: (n-1, b, b) blocks A[k, k+1].
+    Returns:
+      (L, B): L (n, b, b) lower-triangular diagonal factors, B (n-1, b, b) sub-diagonal factors, with
+      A = LL^T for L block-bidiagonal (L_k on the diagonal, B_k at (k+1, k)).
+    """
+    l0 = jnp.linalg.cholesky(diag[0])
+
+    def body(l_prev, inputs):
+        d, u = inputs
+        # B = U^T L_prev^{-T}  <=>  L_prev B^T = U
+        b = jax.scipy.linalg.solve_triangular(l_prev, u, lower=True).T
+        l_next = jnp.linalg.cholesky(d - b @ b.T)
+        return l_next, (l_next, b)
+
+    _, (ls, bs) = jax.lax.scan(body, l0, (diag[1:], upper))
+    return jnp.concatenate([l0[None], ls]), bs
+
+
+def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
+    """Solve A z = rhs with A's factor from :func:`block_cholesky`; rhs (n, b) -> z (n, b)."""
+    ls, bs = factor
+    tri = jax.scipy.linalg.solve_triangular
+    y0 = tri(ls[0], rhs[0], lower=True)
+
+    def fwd(y_prev, inputs):
+        l, b, r = inputs
+        y = tri(l, r - b @ y_prev, lower=True)
+        return y, y
+
+    _, ys = jax.lax.scan(fwd, y0, (ls[1:], bs, rhs[1:]))
+    ys = jnp.concatenate([y0[None], ys])
+    z_last = tri(ls[-1], ys[-1], lower=True, trans=1)
+
+    def bwd(z_next, inputs):
+        l, b, y = inputs
+        z = tri(l, y - b.T @ z_next, lower=True, trans=1)
+        return z, z
+
+    _, zs = jax.lax.scan(bwd, z_last, (ls[:-1], bs, ys[:-1]), reverse=True)
+    return jnp.concatenate([zs, z_last[None]])
+
+
+# --------------------------------------------------------------------------- dynamics
+
+
+def step(fm: FlexModel, x: jax.Array, v: jax.Array, held_next: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """One step of MuJoCo's ``discrete`` integrator.
+
+    The pinned layer stays put; the held layer moves to ``held_next`` during the step (its velocity for
+    the step is (held_next - x_held) / h, as a gripper commanded to arrive there would have).
+
+    Args:
+      x, v: (nvert, 3) positions (m) and velocities (m/s).
+      held_next: (n_per, 3) positions of the gripper-held vertices at the end of the step, m.
+    Returns:
+      (x, v) after one step of ``fm.timestep`` seconds.
+    """
+    h, beta = fm.timestep, fm.damping
+    free, held = fm.free, fm.held
+    v = v.at[held].set((held_next - x[held]) / h)
+    v = v.at[: fm.n_per].set(0.0)
+    force = elastic_force(fm, x) + damping_force(fm, x, v) + gravity_force(fm)
+    rhs = (force - h * hessian_matvec(fm, x, v))[free]
+    diag, upper = hessian_blocks(fm, x)
+    c = h * h + h * beta
+    m_free = jnp.repeat(fm.mass[free], 3).reshape(fm.n_free_layers, fm.block)
+    diag = c * diag + jax.vmap(jnp.diag)(m_free)
+    acc = block_solve(block_cholesky(diag, c * upper), rhs.reshape(fm.n_free_layers, fm.block))
+    v_free = v[free] + h * acc.reshape(-1, 3)
+    x = x.at[free].add(h * v_free).at[held].set(held_next)
+    return x, v.at[free].set(v_free)
+
+
+# --------------------------------------------------------------------------- statics
+
+
+@struct.dataclass
+class SolveInfo:
+    """Convergence report of :func:`solve_static`.
+
+    Attributes:
+      iterations: () int32 Newton iterations used.
+      residual: () largest net force on a free vertex at the returned state, N.
+      step: () largest vertex displacement of the last Newton step, m.
+      converged: () bool, the displacement tolerance was met within the iteration budget.
+    """
+
+    iterations: jax.Array
+    residual: jax.Array
+    step: jax.Array
+    converged: jax.Array
+
+
+_ALPHAS = 0.5 ** np.arange(6)
+
+
+def solve_static(
+    fm: FlexModel,
+    x: jax.Array,
+    held: jax.Array,
+    *,
+    xtol: float = 1e-8,
+    max_iter: int = 50,
+) -> tuple[jax.Array, SolveInfo]:
+    """Static equilibrium of the bar with the held layer at ``held``: Newton with H and a line search.
+
+    Warm-started at ``x`` (the previous equilibrium: the branch it is on decides which way a compressed
+    bar buckles). Each iteration solves H_ff dx = f_free with the block-tridiagonal Cholesky factor of the
+    exact Hessian (MuJoCo's positive semi-definite H where the exact one is not positive definite) and
+    picks the largest step 2^-k (k < 6) that decreases the energy enough (Armijo).
+
+    Args:
+      x: (nvert, 3) starting positions, m.  held: (n_per, 3) gripper-held vertex positions, m.
+      xtol: stop when the largest vertex displacement of a Newton step is below this, m.
+      max_iter: iteration budget (the loop is a ``while_loop``; under ``vmap`` it runs until all converge).
+    Returns:
+      (x, info): the equilibrium positions (nvert, 3) and a :class:`SolveInfo`.
+    """
+    free = fm.free
+    x = x.at[fm.held].set(held).at[: fm.n_per].set(fm.x0[: fm.n_per])
+    nf, nb = fm.n_free_layers, fm.block
+
+    def total_force(x):
+        return (elastic_force(fm, x) + gravity_force(fm))[free]
+
+    def newton(carry):
+        x, it, _ = carry
+        f = total_force(x).reshape(nf, nb)
+        # Newton with the exact Hessian (quadratic convergence, also through compressed states); where
+        # that is not positive definite (near a buckling point), with MuJoCo's semi-definite H instead.
+        exact = block_solve(block_cholesky(*hessian_blocks(fm, x, 1.0)), f)
+
+        def safe(_):
+            diag, upper = hessian_blocks(fm, x)
+            return block_solve(block_cholesky(diag + 1e-9 * jnp.eye(nb), upper), f)
+
+        usable = jnp.all(jnp.isfinite(exact)) & (jnp.sum(exact * f) > 0)
+        dx = jax.lax.cond(usable, lambda _: exact, safe, None).reshape(-1, 3)
+        f = f.reshape(-1, 3)
+        e0 = energy(fm, x)
+        slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0 (> 0 for a descent direction)
+        trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(_ALPHAS)
+        ok = trial <= e0 - 1e-4 * _ALPHAS * slope + 1e-13 * (1.0 + jnp.abs(e0))
+        alphas = jnp.asarray(_ALPHAS)
+        alpha = jnp.where(jnp.any(ok), alphas[jnp.argmax(ok)], alphas[-1])
+        return x.at[free].add(alpha * dx), it + 1, jnp.max(jnp.abs(alpha * dx))
+
+    def not_done(carry):
+        _, it, dmax = carry
+        return (dmax > xtol) & (it < max_iter)
+
+    x, it, dmax = jax.lax.while_loop(not_done, newton, (x, jnp.int32(0), jnp.asarray(jnp.inf, x.dtype)))
+    residual = jnp.max(jnp.abs(total_force(x)))
+    return x, SolveInfo(iterations=it, residual=residual, step=dmax, converged=dmax <= xtol)

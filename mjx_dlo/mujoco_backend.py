@@ -1,0 +1,224 @@
+"""The same scene and control step on MuJoCo's C engine: the oracle of the tests, and a second backend.
+
+``SceneModel.mj_model`` is the compiled scene with the bar's top layer re-assigned to the ``hand`` body
+(an exact rigid grasp) and the bottom layer pinned. This module steps it with ``mujoco.mj_step``
+(``integrator="discrete"``, Newton solver): the arm follows the commanded joint path as a kinematic input
+(its joints get a huge armature, so the bar cannot push it, and its state is written every step), then
+the bar settles dynamically until the fastest vertex moves slower than ``settle_tol`` (1e-4 m/s, the
+authors' "settle until still").
+
+Numpy in, numpy out, functional: a :class:`MjState` is a value; each call copies it into a private
+``MjData``. Batches run on threads (``mj_step`` releases the GIL).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import copy
+import dataclasses
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjx_dlo import robot, scene, sim
+from mjx_dlo.scene import SceneModel
+
+#: Armature given to the arm's joints so that the bar's reaction cannot move the (kinematic) arm, kg m^2.
+ARM_ARMATURE = 1e9
+
+
+@dataclasses.dataclass(frozen=True)
+class MjState:
+    """A MuJoCo state of the scene. Arrays are float64 copies.
+
+    Attributes:
+      qpos: (nq,) and qvel: (nv,) of ``SceneModel.mj_model``.
+      rejected: the last command was not applied; reason: index into ``sim.REASONS``.
+      steps: mj_step calls the last command took (move + settle); settled: the speed criterion was met.
+      warnings: MuJoCo warnings raised during the last command (should be 0).
+    """
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    rejected: bool = False
+    reason: int = 0
+    steps: int = 0
+    settled: bool = True
+    warnings: int = 0
+
+
+def vertex_dofs(model: SceneModel) -> np.ndarray:
+    """(nvert, 3) qpos/qvel address of each JAX-ordered vertex's slide joints (-1: vertex has none)."""
+    m = model.mj_model
+    out = -np.ones((len(model.vert_order), 3), dtype=int)
+    for j, i in enumerate(model.vert_order):
+        b = m.flex_vertbodyid[i]
+        if b > 0 and m.body_jntnum[b] == 3:
+            out[j] = m.jnt_qposadr[m.body_jntadr[b]] + np.arange(3)
+    return out
+
+
+def to_mujoco(model: SceneModel, x: np.ndarray, v: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos, qvel) of ``mj_model`` for JAX-ordered vertex positions x, velocities v (nvert, 3), arm q (7,)."""
+    m = model.mj_model
+    dofs = vertex_dofs(model)
+    free = dofs[:, 0] >= 0
+    qpos, qvel = m.qpos0.copy(), np.zeros(m.nv)
+    body_pos = m.body_pos[m.flex_vertbodyid[np.asarray(model.vert_order)]]
+    qpos[dofs[free]] = np.asarray(x)[free] - body_pos[free]
+    qvel[dofs[free]] = np.asarray(v)[free]  # slide joints: qpos address == dof address here
+    qpos[list(model.arm.qpos_adr)] = q
+    return qpos, qvel
+
+
+def vertex_positions(model: SceneModel, d: mujoco.MjData) -> np.ndarray:
+    """JAX-ordered vertex positions (nvert, 3) of the MjData's current qpos (recomputes kinematics)."""
+    mujoco.mj_kinematics(model.mj_model, d)
+    mujoco.mj_flex(model.mj_model, d)
+    return d.flexvert_xpos[list(model.vert_order)].copy()
+
+
+class MujocoBackend:
+    """MuJoCo's C engine doing the control step of :func:`mjx_dlo.sim.move_tcp`.
+
+    Args:
+      model: a loaded scene (``sim.load(...)``).
+      timestep: the C engine's step, s. The settled state does not depend on it; 20 ms settles the
+        paper's bar in about a dozen steps.
+      settle_tol: settle until the fastest vertex is slower than this, m/s.
+      max_settle_steps: give up settling after this many steps (``MjState.settled`` is then False).
+      max_substep, max_subrot, max_substeps: the gripper path is followed in as many steps as
+        :func:`mjx_dlo.sim.joint_path_substeps` gives (one mj_step per sub-step).
+      iterations, tolerance: MuJoCo's solver settings (high enough that it raises no warning).
+      threads: worker threads for :meth:`move_tcp_batch` (default: all cores).
+    """
+
+    def __init__(
+        self,
+        model: SceneModel,
+        *,
+        timestep: float = 0.02,
+        settle_tol: float = 1e-4,
+        max_settle_steps: int = 5000,
+        max_substep: float = 0.01,
+        max_subrot: float = 0.05,
+        max_substeps: int = 64,
+        iterations: int = 2000,
+        tolerance: float = 1e-12,
+        threads: int | None = None,
+    ):
+        self.model = model
+        m = copy.deepcopy(model.mj_model)
+        m.opt.timestep = timestep
+        m.opt.iterations = iterations
+        m.opt.tolerance = tolerance
+        arm_dofs = list(model.arm.dof_adr)
+        m.dof_armature[arm_dofs] = ARM_ARMATURE
+        m.dof_damping[arm_dofs] = 0.0
+        self.m = m
+        self.settle_tol = settle_tol
+        self.max_settle_steps = max_settle_steps
+        self._arm_q = list(model.arm.qpos_adr)
+        self._arm_v = arm_dofs
+        dofs = vertex_dofs(model)
+        self._vert_v = dofs[dofs[:, 0] >= 0].reshape(-1)
+        self._local = threading.local()
+        self._threads = threads or os.cpu_count() or 1
+        self._ik = jax.jit(lambda q, p, r: robot.ik(model.arm, q, p, r))
+        self._nsub = jax.jit(
+            lambda q0, q1: sim.joint_path_substeps(model, q0, q1, max_substep, max_subrot, max_substeps)
+        )
+
+    # ------------------------------------------------------------------ state
+    def _data(self) -> mujoco.MjData:
+        d = getattr(self._local, "d", None)
+        if d is None:
+            d = self._local.d = mujoco.MjData(self.m)
+        return d
+
+    def init(self) -> MjState:
+        """The bar at rest, the arm at home."""
+        fm = self.model.flex
+        qpos, qvel = to_mujoco(self.model, np.asarray(fm.x0), np.zeros(fm.x0.shape), np.asarray(self.model.home_q))
+        return MjState(qpos=qpos, qvel=qvel)
+
+    def from_sim(self, state: sim.SimState) -> MjState:
+        """The MuJoCo state equal to a JAX :class:`mjx_dlo.sim.SimState`."""
+        qpos, qvel = to_mujoco(self.model, np.asarray(state.x), np.asarray(state.v), np.asarray(state.q))
+        return MjState(qpos=qpos, qvel=qvel)
+
+    def positions(self, state: MjState) -> np.ndarray:
+        """JAX-ordered bar vertex positions (nvert, 3), m."""
+        d = self._data()
+        d.qpos[:] = state.qpos
+        return vertex_positions(self.model, d)
+
+    def features(self, state: MjState) -> np.ndarray:
+        """The 4 feature points (4, 3), m (the same definition as :func:`mjx_dlo.sim.features`)."""
+        return np.asarray(scene.feature_points(self.model, jnp.asarray(self.positions(state))))
+
+    def arm_q(self, state: MjState) -> np.ndarray:
+        return state.qpos[self._arm_q].copy()
+
+    # ------------------------------------------------------------------ control step
+    def _max_speed(self, d: mujoco.MjData) -> float:
+        return float(np.max(np.linalg.norm(d.qvel[self._vert_v].reshape(-1, 3), axis=1)))
+
+    def settle(self, state: MjState, d: mujoco.MjData | None = None) -> MjState:
+        """Step with the arm still until the fastest vertex is below ``settle_tol``."""
+        d = d or self._data()
+        d.qpos[:], d.qvel[:] = state.qpos, state.qvel
+        steps, warn0 = self._settle(d), _warnings(d)
+        return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=self._max_speed(d) < self.settle_tol,
+                       warnings=_warnings(d) - warn0)
+
+    def _settle(self, d: mujoco.MjData) -> int:
+        q = d.qpos[self._arm_q].copy()
+        for k in range(self.max_settle_steps):
+            if self._max_speed(d) < self.settle_tol:
+                return k
+            d.qvel[self._arm_v] = 0.0
+            mujoco.mj_step(self.m, d)
+            d.qpos[self._arm_q], d.qvel[self._arm_v] = q, 0.0
+        return self.max_settle_steps
+
+    def move_tcp(self, state: MjState, pos, quat) -> MjState:
+        """Move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz along the joint-space path and settle."""
+        pos, quat = sim.check_command(pos, quat)
+        d = self._data()
+        q0 = state.qpos[self._arm_q]
+        res = self._ik(jnp.asarray(q0), jnp.asarray(pos), jnp.asarray(quat))
+        if not bool(res.ok):
+            return dataclasses.replace(state, rejected=True, reason=int(res.reason), steps=0)
+        q1 = np.asarray(res.q)
+        n = int(self._nsub(jnp.asarray(q0), jnp.asarray(q1)))
+        d.qpos[:], d.qvel[:] = state.qpos, state.qvel
+        warn0 = _warnings(d)
+        h = self.m.opt.timestep
+        q_prev = q0.copy()
+        for k in range(1, n + 1):
+            qk = q0 + k / n * (q1 - q0)
+            d.qpos[self._arm_q], d.qvel[self._arm_v] = q_prev, (qk - q_prev) / h
+            mujoco.mj_step(self.m, d)
+            d.qpos[self._arm_q], d.qvel[self._arm_v] = qk, 0.0
+            q_prev = qk
+        steps = n + self._settle(d)
+        settled = self._max_speed(d) < self.settle_tol
+        finite = bool(np.all(np.isfinite(d.qpos)))
+        if not finite:
+            return dataclasses.replace(state, rejected=True, reason=len(robot.REASONS), steps=steps, settled=False)
+        return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=settled, warnings=_warnings(d) - warn0)
+
+    def move_tcp_batch(self, states: list[MjState], pos, quat) -> list[MjState]:
+        """:meth:`move_tcp` for many environments at once, on ``threads`` threads. pos (n, 3), quat (n, 4)."""
+        pos, quat = sim.check_command(pos, quat, (len(states),))
+        with cf.ThreadPoolExecutor(self._threads) as pool:
+            return list(pool.map(self.move_tcp, states, pos, quat))
+
+
+def _warnings(d: mujoco.MjData) -> int:
+    return int(sum(w.number for w in d.warning))

@@ -1,0 +1,391 @@
+"""Load and compile the MultiAC6 scene with MuJoCo (through ``MjSpec``), and extract what JAX needs.
+
+``assets/scene.xml`` (Panda + flex bar + floor, lights, cameras) is the single source of truth. Variants of
+the bar (length, material, damping, mass, mesh resolution) rewrite the ``<flexcomp>`` of ``assets/dlo.xml``
+before compiling; nothing about the material is recomputed in Python: the stiffness, rest geometry and
+masses are read back from the compiled ``MjModel``.
+
+Two models are compiled: the scene as written (every free bar vertex a body of its own), from which the
+JAX arrays are extracted, and the scene with the bar's top layer re-assigned to the ``hand`` body (the
+gripper holds it rigidly), which is ``SceneModel.mj_model`` and what MuJoCo's C engine steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from mjx_dlo import flex, robot
+
+jax.config.update("jax_enable_x64", True)
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+
+#: Bar geometry of the paper (REFERENCE.md): top 2.4 cm above the home TCP, axis at x = 0.554, y = 0.
+BAR_TOP_Z = 0.545
+BAR_AXIS_XY = (0.554, 0.0)
+#: Feature points: fractions of the bar length (0.2575, 0.515, 0.7725, 0.9656 m of 1.03 m), from the clamp.
+FEATURE_FRACTIONS = (0.25, 0.5, 0.75, 0.9656 / 1.03)
+#: Marker thickness: feature points sit this far outside the +x face, m.
+MARKER_OFFSET = 0.007
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneParams:
+    """A variant of the bar. Defaults are the paper's bar.
+
+    Attributes:
+      length: bar length, m (the top stays 2.4 cm above the home TCP; the clamp moves).
+      young: Young's modulus, Pa.  poisson: Poisson's ratio.  damping: Rayleigh damping beta, s.
+      mass: total mass, kg; None keeps the paper's density (0.2 kg per 1.03 m).
+      width: side of the square section, m.
+      layers: node layers along the axis; None keeps the paper's spacing (17 layers for 1.03 m).
+      section_nodes: nodes along each side of the section (2: one element across, the paper's mesh).
+      timestep: MuJoCo timestep for the ``discrete`` integrator, s.
+    """
+
+    length: float = 1.03
+    young: float = 2.5e6
+    poisson: float = 0.3
+    damping: float = 0.01
+    mass: float | None = None
+    width: float = 0.05
+    layers: int | None = None
+    section_nodes: int = 2
+    timestep: float = 0.005
+
+    def resolved(self) -> SceneParams:
+        """Fill in the derived defaults (mass, layers) and validate."""
+        layers = self.layers if self.layers is not None else max(3, round(self.length / 0.064375) + 1)
+        mass = self.mass if self.mass is not None else 0.2 * self.length / 1.03
+        p = dataclasses.replace(self, layers=int(layers), mass=float(mass))
+        checks = {
+            "length": 0.2 <= p.length <= 2.0,
+            "young": p.young > 0,
+            "poisson": 0.0 <= p.poisson < 0.5,
+            "damping": p.damping >= 0,
+            "mass": p.mass > 0,
+            "width": 0.0 < p.width < 0.5,
+            "layers": 3 <= p.layers <= 200,
+            "section_nodes": 2 <= p.section_nodes <= 8,
+            "timestep": 0.0 < p.timestep <= 0.1,
+        }
+        bad = [f"{k}={getattr(p, k)!r}" for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid scene parameters: {', '.join(bad)}")
+        return p
+
+
+# --------------------------------------------------------------------------- MJCF
+
+
+def _read_xml(path: Path) -> ET.Element:
+    if not path.is_file():
+        raise FileNotFoundError(f"MJCF file not found: {path}")
+    try:
+        return ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ValueError(f"cannot parse MJCF {path}: {err}") from err
+
+
+def _dlo_root(p: SceneParams, path: Path) -> ET.Element:
+    """assets/dlo.xml with its <flexcomp> rewritten for the variant ``p``."""
+    root = _read_xml(path)
+    fc = root.find(".//flexcomp")
+    if fc is None:
+        raise ValueError(f"{path} has no <flexcomp>")
+    n, nl = p.section_nodes, p.layers
+    fc.set("count", f"{n} {n} {nl}")
+    fc.set("spacing", f"{p.width / (n - 1):.10g} {p.width / (n - 1):.10g} {p.length / (nl - 1):.10g}")
+    fc.set("pos", f"{BAR_AXIS_XY[0]} {BAR_AXIS_XY[1]} {BAR_TOP_Z - p.length / 2:.10g}")
+    fc.set("mass", f"{p.mass:.10g}")
+    el = fc.find("elasticity")
+    el.set("young", f"{p.young:.10g}")
+    el.set("poisson", f"{p.poisson:.10g}")
+    el.set("damping", f"{p.damping:.10g}")
+    fc.find("pin").set("gridrange", f"0 0 0 {n - 1} {n - 1} 0")
+    return root
+
+
+def scene_xml(p: SceneParams, scene_path: Path | None = None) -> str:
+    """The scene's MJCF as one string, includes inlined, the bar rewritten for ``p``."""
+    scene_path = Path(scene_path) if scene_path is not None else ASSETS / "scene.xml"
+    root = _read_xml(scene_path)
+    for parent in list(root.iter()):
+        for i, child in enumerate(list(parent)):
+            if child.tag != "include":
+                continue
+            inc = scene_path.parent / child.get("file", "")
+            sub = _dlo_root(p, inc) if inc.name == "dlo.xml" else _read_xml(inc)
+            parent.remove(child)
+            for j, grand in enumerate(list(sub)):
+                parent.insert(i + j, grand)
+    root.find("option").set("timestep", f"{p.timestep:.10g}")
+    clamp = root.find(".//geom[@name='clamp']")
+    if clamp is not None:
+        clamp.set("pos", f"{BAR_AXIS_XY[0]} {BAR_AXIS_XY[1]} {BAR_TOP_Z - p.length - 0.02:.10g}")
+    _merge_sections(root)
+    return ET.tostring(root, encoding="unicode")
+
+
+def _merge_sections(root: ET.Element) -> None:
+    """Merge repeated top-level sections (worldbody, default, ...) that inlining several files produced."""
+    seen: dict[str, ET.Element] = {}
+    for child in list(root):
+        if child.tag in ("compiler", "option", "size", "visual", "statistic"):
+            if child.tag in seen:  # the scene's own setting comes last in document order? keep the first
+                root.remove(child)
+            else:
+                seen[child.tag] = child
+        elif child.tag in ("worldbody", "asset", "default", "keyframe", "contact", "equality",
+                           "actuator", "sensor", "tendon"):
+            if child.tag in seen:
+                seen[child.tag].extend(list(child))
+                root.remove(child)
+            else:
+                seen[child.tag] = child
+
+
+# --------------------------------------------------------------------------- extraction
+
+
+@struct.dataclass
+class Features:
+    """How the 4 feature points are read off the bar (static index arrays, float weights).
+
+    Attributes:
+      layer: (4,) int32 lower node layer of each point.  weight: (4,) interpolation weight toward layer+1.
+      plus: (k,) int32 in-layer indices of the +x face nodes.  minus: (k,) of the -x face nodes.
+      offset: () marker thickness along the face normal, m.
+    """
+
+    layer: jax.Array
+    weight: jax.Array
+    plus: jax.Array
+    minus: jax.Array
+    offset: jax.Array
+
+
+@struct.dataclass
+class SceneModel:
+    """Everything the JAX engine needs about one scene variant (an immutable pytree).
+
+    Attributes:
+      flex: the bar (:class:`mjx_dlo.flex.FlexModel`).
+      arm: the Panda's kinematic chain (:class:`mjx_dlo.robot.Arm`).
+      features: how feature points are computed (:class:`Features`).
+      held_local: (n_per, 3) gripper-held vertices in the TCP frame, m.
+      home_q: (7,) the home joint configuration, rad.
+      params: the resolved :class:`SceneParams` (static).
+      mj_model: the compiled scene with the bar's top layer on the hand (static; MuJoCo's C engine).
+      vert_order: (nvert,) MuJoCo flex vertex index of each JAX vertex (static numpy).
+      scene_hash: sha256 of the compiled scene's MJCF (static), for data files made on this scene.
+    """
+
+    flex: flex.FlexModel
+    arm: robot.Arm
+    features: Features
+    held_local: jax.Array
+    home_q: jax.Array
+    params: SceneParams = struct.field(pytree_node=False)
+    mj_model: mujoco.MjModel = struct.field(pytree_node=False)
+    vert_order: tuple = struct.field(pytree_node=False)
+    scene_hash: str = struct.field(pytree_node=False)
+
+
+def _layer_order(x0: np.ndarray, p: SceneParams) -> np.ndarray:
+    """Permutation putting vertices layer by layer (bottom to top), then by x, then y."""
+    dz = p.length / (p.layers - 1)
+    layer = np.round((x0[:, 2] - x0[:, 2].min()) / dz).astype(int)
+    order = np.lexsort((np.round(x0[:, 1], 6), np.round(x0[:, 0], 6), layer))
+    counts = np.bincount(layer)
+    if len(counts) != p.layers or np.any(counts != p.section_nodes**2):
+        raise ValueError(f"unexpected flex grid: {counts.tolist()} vertices per layer")
+    return order
+
+
+def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.FlexModel:
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    x0 = d.flexvert_xpos[order].copy()
+    tets = inv[m.flex_elem.reshape(-1, 4)]
+    iu = np.triu_indices(6)
+    packed = m.flex_stiffness.reshape(-1, 24)[:, :21]
+    k = np.zeros((len(tets), 6, 6))
+    k[:, iu[0], iu[1]] = packed
+    k[:, iu[1], iu[0]] = packed
+    g = x0[tets[:, flex.TET_EDGES[:, 0]]] - x0[tets[:, flex.TET_EDGES[:, 1]]]
+    mass = m.body_mass[m.flex_vertbodyid[order]]
+    n_per = p.section_nodes**2
+    mass[:n_per] = mass[n_per]  # pinned vertices sit on the world body: give them the bar's vertex mass
+    f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
+    return flex.FlexModel(
+        x0=f64(x0),
+        tets=jnp.asarray(tets, jnp.int32),
+        stiffness=f64(k),
+        rest_sq=f64(np.sum(g * g, axis=-1)),
+        mass=f64(mass),
+        gravity=f64(m.opt.gravity),
+        damping=f64(m.flex_damping[0]),
+        timestep=f64(m.opt.timestep),
+        hess_index=jnp.asarray(flex.hessian_scatter_index(tets, p.layers, n_per)),
+        n_layers=p.layers,
+        n_per=n_per,
+    )
+
+
+def _features(x0: np.ndarray, p: SceneParams) -> Features:
+    n_per = p.section_nodes**2
+    layer0 = x0[:n_per]
+    plus = np.flatnonzero(np.isclose(layer0[:, 0], layer0[:, 0].max()))
+    minus = np.flatnonzero(np.isclose(layer0[:, 0], layer0[:, 0].min()))
+    u = np.asarray(FEATURE_FRACTIONS) * (p.layers - 1)
+    lower = np.minimum(np.floor(u + 1e-9).astype(int), p.layers - 2)
+    return Features(
+        layer=jnp.asarray(lower, jnp.int32),
+        weight=jnp.asarray(u - lower, jnp.float64),
+        plus=jnp.asarray(plus, jnp.int32),
+        minus=jnp.asarray(minus, jnp.int32),
+        offset=jnp.asarray(MARKER_OFFSET, jnp.float64),
+    )
+
+
+def feature_points(sm: SceneModel, x: jax.Array) -> jax.Array:
+    """The 4 feature points of the bar at vertex positions x (nvert, 3): (4, 3) world positions, m.
+
+    Each is the midpoint of the +x face's nodes at its height, plus ``MARKER_OFFSET`` along the face
+    normal (taken as the unit vector from the -x face's midpoint to the +x face's), interpolated linearly
+    between node layers when the height falls between them.
+    """
+    ft = sm.features
+    layers = x.reshape(sm.flex.n_layers, sm.flex.n_per, 3)
+
+    def on_layer(k):
+        lay = layers[k]
+        plus, minus = jnp.mean(lay[ft.plus], axis=0), jnp.mean(lay[ft.minus], axis=0)
+        normal = (plus - minus) / jnp.linalg.norm(plus - minus)
+        return plus + ft.offset * normal
+
+    lo, hi = jax.vmap(on_layer)(ft.layer), jax.vmap(on_layer)(ft.layer + 1)
+    return lo + ft.weight[:, None] * (hi - lo)
+
+
+def _attach_to_hand(spec: mujoco.MjSpec, m: mujoco.MjModel, order: np.ndarray, n_per: int) -> None:
+    """Re-assign the bar's top-layer vertices to the ``hand`` body (rigid grasp), in place.
+
+    The vertices are placed in the hand frame where they are with the arm at home.
+    """
+    d = mujoco.MjData(m)
+    arm = robot.arm_from_model(m)
+    d.qpos[list(arm.qpos_adr)] = robot.HOME_Q
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_flex(m, d)
+    hand = m.body("hand").id
+    rot, pos = d.xmat[hand].reshape(3, 3), d.xpos[hand]
+    fl = spec.flexes[0]
+    verts = np.asarray(fl.vert, dtype=float).reshape(-1, 3)
+    bodies = list(fl.vertbody)
+    names = [bodies[v] for v in order[-n_per:]]
+    for v in order[-n_per:]:
+        bodies[v] = "hand"
+        verts[v] = rot.T @ (d.flexvert_xpos[v] - pos)
+    fl.vertbody = bodies
+    fl.vert = verts.reshape(-1).tolist()
+    for name in names:  # only after the flex stopped referring to them (deleting first drops the flex)
+        spec.delete(spec.body(name))
+
+
+def load(
+    params: SceneParams | None = None,
+    *,
+    scene_path: str | Path | None = None,
+    **overrides,
+) -> SceneModel:
+    """Compile the scene (a variant of it) and extract the JAX model.
+
+    Args:
+      params: a :class:`SceneParams`; keyword overrides (``length=1.2, young=0.59e6, ...``) replace fields.
+      scene_path: another scene MJCF (must include a ``dlo.xml`` with a ``<flexcomp>`` and the Panda).
+    Raises:
+      FileNotFoundError: the MJCF path does not exist.  ValueError: bad parameters or MJCF.
+    """
+    p = dataclasses.replace(params or SceneParams(), **overrides).resolved()
+    xml = scene_xml(p, Path(scene_path) if scene_path is not None else None)
+    try:
+        spec = mujoco.MjSpec.from_string(xml)
+        m_free = spec.compile()
+    except Exception as err:  # mujoco raises ValueError with the compiler's message
+        raise ValueError(f"MuJoCo could not compile the scene: {err}") from err
+    if m_free.nflex != 1:
+        raise ValueError(f"the scene must hold exactly one flex, found {m_free.nflex}")
+    d = mujoco.MjData(m_free)
+    mujoco.mj_forward(m_free, d)
+    order = _layer_order(d.flexvert_xpos, p)
+    fm = _flex_model(m_free, order, p)
+
+    _attach_to_hand(spec, m_free, order, fm.n_per)
+    m_held = spec.compile()
+    # MuJoCo computes the rest geometry with the arm at qpos0 (not home): use the bar's own rest state.
+    m_held.flex_stiffness[:] = m_free.flex_stiffness
+    m_held.flexedge_length0[:] = m_free.flexedge_length0
+    arm = robot.arm_from_model(m_held)
+
+    home = np.asarray(robot.HOME_Q)
+    tcp_pos, tcp_rot = robot.tcp_pose(arm, jnp.asarray(home))
+    held_world = np.asarray(fm.x0)[fm.held]
+    held_local = (held_world - np.asarray(tcp_pos)) @ np.asarray(tcp_rot)
+    return SceneModel(
+        flex=fm,
+        arm=arm,
+        features=_features(np.asarray(fm.x0), p),
+        held_local=jnp.asarray(held_local),
+        home_q=jnp.asarray(home),
+        params=p,
+        mj_model=m_held,
+        vert_order=tuple(int(i) for i in order),
+        scene_hash=hashlib.sha256(xml.encode()).hexdigest(),
+    )
+
+
+def rigid_arm_model(scene_path: str | Path | None = None) -> mujoco.MjModel:
+    """The scene without the bar: the rigid Panda alone (for checking kinematics against MJX)."""
+    spec = mujoco.MjSpec.from_string(scene_xml(SceneParams().resolved(), scene_path))
+    for fl in list(spec.flexes):
+        spec.delete(fl)
+    for body in list(spec.bodies):
+        if body.name.startswith("dlo_"):
+            spec.delete(body)
+    return spec.compile()
+
+
+def held_positions(sm: SceneModel, tcp_pos: jax.Array, tcp_rot: jax.Array) -> jax.Array:
+    """World positions (n_per, 3) of the gripper-held vertices for a TCP at tcp_pos (3,), tcp_rot (3, 3)."""
+    return tcp_pos + sm.held_local @ tcp_rot.T
+
+
+def layer_spacing(p: SceneParams) -> float:
+    """Distance between node layers along the axis, m."""
+    return p.length / (p.layers - 1)
+
+
+__all__ = [
+    "SceneParams",
+    "SceneModel",
+    "Features",
+    "load",
+    "scene_xml",
+    "feature_points",
+    "held_positions",
+    "rigid_arm_model",
+    "layer_spacing",
+]

@@ -1,0 +1,214 @@
+"""The simulator's public API: load a scene, move the gripper, read the bar's feature points.
+
+    model = sim.load()                         # or sim.load(length=1.2, young=0.59e6, ...)
+    state = sim.init(model)                    # bar at rest, arm at home (TCP pointing down)
+    state = sim.move_tcp(model, state, pos, quat)   # the paper's control step; jit / vmap-able
+    points = sim.features(model, state)        # (4, 3) m
+    ref = sim.MujocoBackend(model)             # the same calls on MuJoCo's C engine (numpy)
+
+A control step (the paper's "move, then settle until still") is quasi-static: the arm's IK solves for the
+commanded TCP pose (a command it cannot follow is rejected and reported, the state kept), the gripper moves
+along the straight joint-space path to it in sub-steps no longer than ``max_substep`` metres /
+``max_subrot`` radians at the TCP, and after each sub-step the bar is brought to static equilibrium by
+:func:`mjx_dlo.flex.solve_static`, warm-started from the previous one, so the bar follows the equilibrium
+branch the path leads it along (the side a compressed bar buckles to depends on the path).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_dlo import flex, robot, scene
+from mjx_dlo.scene import SceneModel, SceneParams
+from mjx_dlo.transforms import mat_to_quat, rotation_error
+
+jax.config.update("jax_enable_x64", True)
+
+#: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
+REASONS = (*robot.REASONS, "no equilibrium")
+
+
+@struct.dataclass
+class SimState:
+    """State of one simulated scene (float64). Batch it with ``jax.vmap``.
+
+    Attributes:
+      x: (nvert, 3) bar vertex positions, m (layer-major; see :mod:`mjx_dlo.flex`).
+      v: (nvert, 3) vertex velocities, m/s (zero after a quasi-static control step).
+      q: (7,) arm joint angles, rad.
+      tcp_pos: (3,) TCP position, m.  tcp_quat: (4,) TCP orientation, wxyz.
+      rejected: () bool, the last command was not applied (``reason`` says why).
+      reason: () int32 index into :data:`REASONS` (0 when the last command was applied).
+      diverged: () bool, the bar's state became non-finite or left the scene (the state is kept as before).
+      iterations: () int32 Newton iterations the last control step took (all sub-steps).
+      residual: () N, largest net force on a free vertex after the last settle.
+    """
+
+    x: jax.Array
+    v: jax.Array
+    q: jax.Array
+    tcp_pos: jax.Array
+    tcp_quat: jax.Array
+    rejected: jax.Array
+    reason: jax.Array
+    diverged: jax.Array
+    iterations: jax.Array
+    residual: jax.Array
+
+
+def load(params: SceneParams | None = None, **overrides) -> SceneModel:
+    """Compile the default scene or a variant (see :class:`mjx_dlo.scene.SceneParams`)."""
+    return scene.load(params, **overrides)
+
+
+def init(model: SceneModel) -> SimState:
+    """The bar at rest, held straight, the arm at home (TCP pointing down)."""
+    fm = model.flex
+    pos, rot = robot.tcp_pose(model.arm, model.home_q)
+    return SimState(
+        x=fm.x0,
+        v=jnp.zeros_like(fm.x0),
+        q=model.home_q,
+        tcp_pos=pos,
+        tcp_quat=mat_to_quat(rot),
+        rejected=jnp.zeros((), bool),
+        reason=jnp.zeros((), jnp.int32),
+        diverged=jnp.zeros((), bool),
+        iterations=jnp.zeros((), jnp.int32),
+        residual=jnp.zeros((), jnp.float64),
+    )
+
+
+def features(model: SceneModel, state: SimState) -> jax.Array:
+    """The 4 feature points (4, 3), m, of the bar in ``state``."""
+    return scene.feature_points(model, state.x)
+
+
+def settle(model: SceneModel, state: SimState) -> SimState:
+    """Bring the bar to static equilibrium with the gripper where it is (e.g. after editing ``x``)."""
+    pos, rot = robot.tcp_pose(model.arm, state.q)
+    x, info = flex.solve_static(model.flex, state.x, scene.held_positions(model, pos, rot))
+    return state.replace(x=x, v=jnp.zeros_like(x), iterations=info.iterations, residual=info.residual)
+
+
+def joint_path_substeps(
+    model: SceneModel, q0: jax.Array, q1: jax.Array, max_substep: float, max_subrot: float, max_substeps: int
+) -> jax.Array:
+    """Number of sub-steps () int32 for the straight joint-space path q0 -> q1.
+
+    Enough that consecutive TCP poses on the path (sampled at 8 points) are at most ``max_substep`` m and
+    ``max_subrot`` rad apart; between 1 and ``max_substeps``.
+    """
+    s = jnp.linspace(0.0, 1.0, 9)
+    poses = jax.vmap(lambda t: robot.tcp_pose(model.arm, q0 + t * (q1 - q0)))(s)
+    dp = jnp.linalg.norm(jnp.diff(poses[0], axis=0), axis=-1)
+    dr = jax.vmap(lambda a, b: jnp.linalg.norm(rotation_error(a, b)))(poses[1][1:], poses[1][:-1])
+    n = jnp.ceil(jnp.maximum(jnp.sum(dp) / max_substep, jnp.sum(dr) / max_subrot))
+    return jnp.clip(n, 1, max_substeps).astype(jnp.int32)
+
+
+def move_tcp(
+    model: SceneModel,
+    state: SimState,
+    pos: jax.Array,
+    quat: jax.Array,
+    *,
+    max_substep: float = 0.01,
+    max_subrot: float = 0.05,
+    max_substeps: int = 64,
+    xtol: float = 1e-8,
+    max_iter: int = 50,
+) -> SimState:
+    """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
+
+    Pure and jit / vmap-able. A command the arm cannot follow (joint limits, IK error over 1 cm, non-finite
+    input), or one after which no equilibrium is found, leaves the state as it was with ``rejected`` set and
+    ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
+
+    Args:
+      max_substep, max_subrot: longest TCP move (m) / turn (rad) between two equilibria along the path.
+      max_substeps: cap on the number of sub-steps (longer paths take longer sub-steps).
+      xtol, max_iter: Newton tolerance (m) and iteration budget per sub-step (:func:`flex.solve_static`).
+    """
+    pos = jnp.asarray(pos, jnp.float64)
+    quat = jnp.asarray(quat, jnp.float64)
+    res = robot.ik(model.arm, state.q, pos, quat)
+    n = jnp.where(res.ok, joint_path_substeps(model, state.q, res.q, max_substep, max_subrot, max_substeps), 0)
+    q0, q1 = state.q, res.q
+
+    def body(carry):
+        k, x, iters, conv, resid = carry
+        qk = q0 + (k + 1) / n * (q1 - q0)
+        p, r = robot.tcp_pose(model.arm, qk)
+        x, info = flex.solve_static(model.flex, x, scene.held_positions(model, p, r), xtol=xtol, max_iter=max_iter)
+        return k + 1, x, iters + info.iterations, conv & info.converged, info.residual
+
+    init = (jnp.int32(0), state.x, jnp.int32(0), jnp.asarray(True), jnp.asarray(0.0))
+    _, x, iters, conv, resid = jax.lax.while_loop(lambda c: c[0] < n, body, init)
+
+    finite = jnp.all(jnp.isfinite(x))
+    inside = jnp.max(jnp.abs(x - model.flex.x0)) < 5.0
+    diverged = res.ok & ~(finite & inside)
+    applied = res.ok & ~diverged & conv
+    reason = jnp.where(res.ok, jnp.where(applied, 0, len(robot.REASONS)), res.reason).astype(jnp.int32)
+    p1, r1 = robot.tcp_pose(model.arm, q1)
+    keep = lambda new, old: jnp.where(applied, new, old)  # noqa: E731
+    return SimState(
+        x=keep(x, state.x),
+        v=jnp.zeros_like(state.v),
+        q=keep(q1, state.q),
+        tcp_pos=keep(p1, state.tcp_pos),
+        tcp_quat=keep(mat_to_quat(r1), state.tcp_quat),
+        rejected=~applied,
+        reason=reason,
+        diverged=diverged,
+        iterations=iters,
+        residual=keep(resid, state.residual),
+    )
+
+
+def step(model: SceneModel, state: SimState, q_next: jax.Array) -> SimState:
+    """One dynamic step (MuJoCo's ``discrete`` integrator, h = the model's timestep) with the arm moving
+    to joint angles ``q_next`` (7,) rad during the step. For dynamics; the control step is quasi-static."""
+    p, r = robot.tcp_pose(model.arm, q_next)
+    x, v = flex.step(model.flex, state.x, state.v, scene.held_positions(model, p, r))
+    return state.replace(x=x, v=v, q=q_next, tcp_pos=p, tcp_quat=mat_to_quat(r))
+
+
+def check_command(pos, quat, batch_shape: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a command at the API boundary (outside jit): shapes and finiteness.
+
+    Raises ``ValueError`` naming the problem; returns float64 arrays.
+    """
+    pos, quat = robot.check_pose_input(pos, quat)
+    if pos.shape[:-1] != tuple(batch_shape):
+        raise ValueError(f"expected a command for batch shape {tuple(batch_shape)}, got position {pos.shape}")
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
+        raise ValueError("the commanded pose contains NaN or inf")
+    if np.any(np.linalg.norm(quat, axis=-1) < 1e-9):
+        raise ValueError("the commanded quaternion has zero norm")
+    return pos, quat
+
+
+def MujocoBackend(model: SceneModel, **kwargs):  # noqa: N802 (a class in the public API)
+    """MuJoCo's C engine on the same MJCF: see :class:`mjx_dlo.mujoco_backend.MujocoBackend`."""
+    from mjx_dlo.mujoco_backend import MujocoBackend as _Backend
+
+    return _Backend(model, **kwargs)
+
+
+__all__ = [
+    "REASONS",
+    "SimState",
+    "load",
+    "init",
+    "features",
+    "settle",
+    "move_tcp",
+    "step",
+    "check_command",
+    "MujocoBackend",
+]

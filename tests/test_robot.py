@@ -1,0 +1,242 @@
+"""Panda kinematics (mjx_dlo.robot) against MuJoCo C, MJX, finite differences and IK round trips."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_dlo import robot, transforms
+
+PANDA_XML = Path(__file__).resolve().parents[1] / "assets" / "panda.xml"
+HOME = jnp.array(robot.HOME_Q)
+STRICT = {"pos_tol": 1e-3, "rot_tol": np.radians(0.5)}  # "well converged": 1 mm, 0.5 degree
+
+
+@pytest.fixture(scope="module")
+def model() -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_path(str(PANDA_XML))
+
+
+@pytest.fixture(scope="module")
+def arm(model) -> robot.Arm:
+    return robot.arm_from_model(model)
+
+
+@functools.cache
+def batched_ik(**kw):
+    """jit(vmap(ik)) over (q0, pos, quat), compiled once per keyword set (and batch shape)."""
+    return jax.jit(jax.vmap(functools.partial(robot.ik, **kw), in_axes=(None, 0, 0, 0)))
+
+
+def solve(arm, q0, pos, quat, **kw) -> robot.IKResult:
+    q0 = jnp.broadcast_to(q0, (len(pos), 7))
+    return batched_ik(**kw)(arm, q0, jnp.asarray(pos), jnp.asarray(quat))
+
+
+def random_q(arm: robot.Arm, n: int, seed: int = 0) -> np.ndarray:
+    lo, hi = np.asarray(arm.jnt_range).T
+    return np.random.default_rng(seed).uniform(lo, hi, (n, 7))
+
+
+def mj_tcp(m: mujoco.MjModel, q: np.ndarray, adr=slice(0, 7)) -> tuple[np.ndarray, np.ndarray]:
+    d = mujoco.MjData(m)
+    d.qpos[adr] = q
+    mujoco.mj_kinematics(m, d)
+    s = m.site("tcp").id
+    return d.site_xpos[s].copy(), d.site_xmat[s].reshape(3, 3).copy()
+
+
+def test_model_file(model):
+    assert (model.nq, model.nv, model.nu) == (7, 7, 0)
+    assert np.all(model.geom_contype == 0) and np.all(model.geom_conaffinity == 0)
+    assert np.all(model.jnt_limited == 1)
+    np.testing.assert_allclose(model.key("home").qpos, robot.HOME_Q, atol=1e-7)
+    spec_model = mujoco.MjSpec.from_file(str(PANDA_XML)).compile()
+    np.testing.assert_array_equal(spec_model.body_pos, model.body_pos)
+
+
+def test_home_pose(arm, model):
+    p, r = robot.tcp_pose(arm, HOME)
+    np.testing.assert_allclose(p, [0.5545, 0.0, 0.5211], atol=1e-3)
+    np.testing.assert_allclose(r[:, 2], [0.0, 0.0, -1.0], atol=1e-6)  # approach axis points down
+    np.testing.assert_allclose(r, np.diag([1.0, -1.0, -1.0]), atol=1e-6)  # = R_x(pi)
+    p_mj, _ = mj_tcp(model, model.key("home").qpos)
+    np.testing.assert_allclose(p_mj, [0.5545, 0.0, 0.5211], atol=1e-3)
+
+
+def test_tcp_pose_matches_mujoco(arm, model):
+    fk = jax.jit(jax.vmap(lambda q: robot.tcp_pose_quat(arm, q)))
+    qs = random_q(arm, 50)
+    ps, quats = fk(jnp.asarray(qs))
+    for q, p, quat in zip(qs, np.asarray(ps), np.asarray(quats), strict=True):
+        p_mj, r_mj = mj_tcp(model, q)
+        np.testing.assert_allclose(p, p_mj, atol=1e-10)
+        np.testing.assert_allclose(transforms.quat_to_mat(quat), r_mj, atol=1e-10)
+        np.testing.assert_allclose(robot.tcp_pose(arm, jnp.asarray(q))[1], r_mj, atol=1e-10)
+
+
+def test_arm_inside_a_larger_model():
+    """Scene-like model: other bodies and dofs before the arm, and the base moved and rotated."""
+    scene = mujoco.MjSpec()
+    box = scene.worldbody.add_body(name="box", pos=[1, 0, 1])
+    box.add_freejoint()
+    box.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05] * 3)
+    frame = scene.worldbody.add_frame(pos=[0.1, -0.2, 0.3], quat=[np.cos(0.3), 0, 0, np.sin(0.3)])
+    frame.attach_body(mujoco.MjSpec.from_file(str(PANDA_XML)).body("link0"), "arm/", "")
+    with pytest.raises(ValueError, match="link1"):  # names are looked up as given
+        robot.arm_from_model(scene.compile())
+    for b in scene.bodies:
+        b.name = b.name.removeprefix("arm/")
+    for j in scene.joints:
+        j.name = j.name.removeprefix("arm/")
+    for s in scene.sites:
+        s.name = s.name.removeprefix("arm/")
+    m = scene.compile()
+    arm = robot.arm_from_model(m)
+    assert arm.qpos_adr == tuple(range(7, 14)) and arm.dof_adr == tuple(range(6, 13))
+    for q in random_q(arm, 5, seed=3):
+        p_mj, r_mj = mj_tcp(m, q, list(arm.qpos_adr))
+        p, r = robot.tcp_pose(arm, jnp.asarray(q))
+        np.testing.assert_allclose(p, p_mj, atol=1e-10)
+        np.testing.assert_allclose(r, r_mj, atol=1e-10)
+
+
+def test_tcp_pose_matches_mjx(arm, model):
+    from mujoco import mjx
+
+    mx = mjx.put_model(model)
+    dx = mjx.make_data(mx)
+    qs = jnp.asarray(np.vstack([robot.HOME_Q, random_q(arm, 2, seed=1)]))
+    out = jax.jit(jax.vmap(lambda q: mjx.kinematics(mx, dx.replace(qpos=q))))(qs)
+    s = model.site("tcp").id
+    ps, rs = jax.vmap(lambda q: robot.tcp_pose(arm, q))(qs)
+    np.testing.assert_allclose(ps, out.site_xpos[:, s], atol=1e-6)
+    np.testing.assert_allclose(rs, out.site_xmat[:, s].reshape(-1, 3, 3), atol=1e-6)
+
+
+def test_jacobian_matches_finite_differences_and_mujoco(arm, model):
+    d = mujoco.MjData(model)
+    jacp, jacr = np.zeros((3, 7)), np.zeros((3, 7))
+    jac_fn = jax.jit(lambda q: robot.tcp_jacobian(arm, q))
+    pose = jax.jit(lambda q: robot.tcp_pose(arm, q))
+    h = 1e-6
+    for q in random_q(arm, 10, seed=2):
+        jac = np.asarray(jac_fn(jnp.asarray(q)))
+        fd = np.zeros((6, 7))
+        for j in range(7):
+            dq = np.zeros(7)
+            dq[j] = h
+            (pp, rp), (pm, rm) = pose(jnp.asarray(q + dq)), pose(jnp.asarray(q - dq))
+            fd[:3, j] = (pp - pm) / (2 * h)
+            fd[3:, j] = transforms.rotation_error(rp, rm) / (2 * h)  # world angular velocity
+        np.testing.assert_allclose(jac, fd, atol=1e-7)
+        np.testing.assert_allclose(jac[:3], jax.jacfwd(lambda q: robot.tcp_pose(arm, q)[0])(q), atol=1e-12)
+
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_comPos(model, d)
+        mujoco.mj_jacSite(model, d, jacp, jacr, model.site("tcp").id)
+        np.testing.assert_allclose(jac, np.vstack([jacp, jacr]), atol=1e-10)
+
+
+def test_ik_reaches_workspace(arm):
+    pos, quat = robot.sample_workspace_poses(jax.random.PRNGKey(0), 2000)
+    res = solve(arm, HOME, pos, quat)
+    # A long solve with strict tolerances tells which targets are reachable at all.
+    careful = solve(arm, HOME, pos, quat, iters=200, **STRICT)
+    reachable = np.asarray(careful.ok)
+    assert reachable.mean() > 0.85
+    # Every reachable target is reached by the default solve, well converged, within the limits.
+    assert np.all(res.ok[reachable])
+    assert res.pos_error[reachable].max() < 1e-3
+    assert res.rot_error[reachable].max() < np.radians(0.5)
+    lo, hi = np.asarray(arm.jnt_range).T
+    assert np.all((res.q >= lo) & (res.q <= hi))
+    # The reported pose errors are the true ones (MuJoCo-independent check via FK).
+    p, r = jax.vmap(lambda q: robot.tcp_pose(arm, q))(res.q)
+    np.testing.assert_allclose(res.pos_error, np.linalg.norm(p - pos, axis=-1), atol=1e-12)
+    # At least 90 % of the box is accepted under the product tolerance (1 cm); ~9 % of it (the far,
+    # high corners with the hand tilted) cannot be reached by the Panda from any start.
+    assert res.ok.mean() >= 0.90
+    assert set(np.unique(res.reason[~res.ok])) <= {1, 2, 3}
+
+
+def test_ik_rejects_unreachable(arm):
+    # Reachable only with joint 2 beyond its limit (1.7628 rad): the unlimited solve reaches it.
+    q = np.array(robot.HOME_Q)
+    q[1] = 2.2
+    p_lim, quat_lim = robot.tcp_pose_quat(arm, jnp.asarray(q))
+    pos = jnp.stack([jnp.array([2.0, 0.0, 0.5]), p_lim])  # 2 m away; joint-limited
+    quat = jnp.stack([jnp.array([0.0, 1.0, 0.0, 0.0]), quat_lim])
+    res = solve(arm, HOME, pos, quat)
+    assert not np.any(res.ok)
+    assert [robot.REASONS[i] for i in res.reason] == ["position error", "joint limit"]
+    assert res.pos_error[0] > 1.0
+    lo, hi = np.asarray(arm.jnt_range).T
+    assert np.all(np.isfinite(res.q)) and np.all((res.q >= lo) & (res.q <= hi))
+
+
+def test_ik_non_finite_input(arm):
+    pos, quat = jnp.array([0.5, 0.0, 0.4]), jnp.array([0.0, 1.0, 0.0, 0.0])
+    cases = [  # (q0, pos, quat): NaN position, inf quaternion, zero quaternion, NaN start, and a good one
+        (HOME, pos.at[0].set(jnp.nan), quat),
+        (HOME, pos, quat.at[2].set(jnp.inf)),
+        (HOME, pos, jnp.zeros(4)),
+        (HOME.at[3].set(jnp.nan), pos, quat),
+        (HOME, pos, quat),
+    ]
+    q0s, ps, qqs = (jnp.stack(c) for c in zip(*cases, strict=True))
+    res = jax.jit(jax.vmap(robot.ik, in_axes=(None, 0, 0, 0)))(arm, q0s, ps, qqs)
+    np.testing.assert_array_equal(res.reason, [4, 4, 4, 4, 0])
+    np.testing.assert_array_equal(res.ok, [False] * 4 + [True])
+    assert np.all(np.isfinite(res.q))
+    np.testing.assert_array_equal(res.q[:3], np.broadcast_to(HOME, (3, 7)))  # q0 returned unchanged
+
+
+def test_check_pose_input():
+    pos, quat = robot.check_pose_input([0.5, 0.0, 0.4], [1.0, 0.0, 0.0, 0.0])
+    assert pos.shape == (3,) and quat.shape == (4,)
+    assert robot.check_pose_input(np.zeros((5, 3)), np.ones((5, 4)))[0].shape == (5, 3)
+    with pytest.raises(ValueError, match="position"):
+        robot.check_pose_input([0.5, 0.0], [1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="quaternion"):
+        robot.check_pose_input([0.5, 0.0, 0.4], [1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="batch"):
+        robot.check_pose_input(np.zeros((5, 3)), np.ones((4, 4)))
+
+
+def test_vmap_256(arm):
+    qs = jnp.asarray(random_q(arm, 256, seed=4))
+    assert jax.jit(jax.vmap(lambda q: robot.tcp_jacobian(arm, q)))(qs).shape == (256, 6, 7)
+    p, r = jax.vmap(lambda q: robot.tcp_pose(arm, q))(qs)
+    assert p.shape == (256, 3) and r.shape == (256, 3, 3)
+    pos, quat = robot.sample_workspace_poses(jax.random.PRNGKey(1), 256)
+    res = solve(arm, HOME, pos, quat)
+    assert res.q.shape == (256, 7) and res.ok.shape == (256,) and res.reason.dtype == jnp.int32
+
+
+def test_transforms():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        a, b = rng.normal(size=4), rng.normal(size=4)
+        a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+        ab = np.zeros(4)
+        mujoco.mju_mulQuat(ab, a, b)
+        np.testing.assert_allclose(transforms.quat_mul(a, b), ab, atol=1e-12)
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, a)
+        np.testing.assert_allclose(transforms.quat_to_mat(a), mat.reshape(3, 3), atol=1e-12)
+        np.testing.assert_allclose(transforms.mat_to_quat(mat.reshape(3, 3)), a * np.sign(a[0]), atol=1e-12)
+        # Log map: rotating r_b by the error vector gives r_a, including angles near pi.
+        ra, rb = transforms.quat_to_mat(a), transforms.quat_to_mat(b)
+        e = transforms.rotation_error(ra, rb)
+        angle = np.linalg.norm(e)
+        np.testing.assert_allclose(transforms.axis_angle_to_mat(e / angle, angle) @ rb, ra, atol=1e-12)
+    np.testing.assert_allclose(transforms.mat_to_axis_angle(transforms.rot_z(np.pi - 1e-9)), [0, 0, np.pi - 1e-9])
+    np.testing.assert_allclose(transforms.mat_to_axis_angle(np.eye(3)), np.zeros(3))
