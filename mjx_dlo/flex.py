@@ -290,6 +290,55 @@ def step(fm: FlexModel, x: jax.Array, v: jax.Array, held_next: jax.Array) -> tup
 
 # --------------------------------------------------------------------------- statics
 
+_ALPHAS = np.array([1.0, 0.5, 0.25, 0.125])
+
+
+#: Largest vertex displacement one Newton step may take, m (a trust cap near buckling points).
+MAX_STEP = 0.05
+
+
+def newton_step(
+    fm: FlexModel, x: jax.Array, held: jax.Array, shift: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One Newton iteration toward static equilibrium with the held layer at ``held`` (n_per, 3).
+
+    Solves (H + shift I) dx = f_free with the exact Hessian H of :func:`energy` (block-tridiagonal
+    Cholesky), caps the step at :data:`MAX_STEP`, and takes the largest of (1, 1/2, 1/4, 1/8) of it that
+    decreases the energy enough (Armijo). With ``shift = 0`` this is Newton's method (quadratic
+    convergence); past a buckling point the exact Hessian is indefinite, its factorisation fails, and the
+    caller retries with a larger shift (:func:`next_shift`), which steers along the buckling mode.
+
+    Args:
+      x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.
+    Returns:
+      (x, step, failed): new positions (nvert, 3); the largest vertex displacement taken, m (inf when the
+      shifted Hessian was not positive definite: then no step is taken and ``failed`` is True).
+    """
+    free, nf, nb = fm.free, fm.n_free_layers, fm.block
+    x = x.at[fm.held].set(held)
+    f = (elastic_force(fm, x) + gravity_force(fm))[free]
+    diag, upper = hessian_blocks(fm, x, 1.0)
+    dx = block_solve(block_cholesky(diag + shift * jnp.eye(nb), upper), f.reshape(nf, nb)).reshape(-1, 3)
+    dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+    slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
+    failed = ~(jnp.all(jnp.isfinite(dx)) & (slope > 0))
+    dx = jnp.where(failed, 0.0, dx)
+    e0 = energy(fm, x)
+    trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(_ALPHAS)
+    ok = trial <= e0 - 1e-4 * _ALPHAS * slope + 1e-13 * (1.0 + jnp.abs(e0))
+    alphas = jnp.asarray(_ALPHAS)
+    alpha = jnp.where(jnp.any(ok), alphas[jnp.argmax(ok)], alphas[-1])
+    step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(alpha * dx)))
+    return x.at[free].add(alpha * dx), step, failed
+
+
+def next_shift(shift: jax.Array, failed: jax.Array) -> jax.Array:
+    """Hessian shift (N/m) for the next Newton iteration: x10 (at least 1) after a failed factorisation,
+    /10 after a successful one (dropping to 0 below 1e-3)."""
+    grown = jnp.maximum(10.0 * shift, 1.0)
+    shrunk = jnp.where(shift < 1e-2, 0.0, 0.1 * shift)
+    return jnp.where(failed, grown, shrunk)
+
 
 @struct.dataclass
 class SolveInfo:
@@ -308,7 +357,9 @@ class SolveInfo:
     converged: jax.Array
 
 
-_ALPHAS = 0.5 ** np.arange(6)
+def residual_force(fm: FlexModel, x: jax.Array) -> jax.Array:
+    """Largest net (elastic + gravity) force on a free vertex, N: zero at static equilibrium."""
+    return jnp.max(jnp.abs((elastic_force(fm, x) + gravity_force(fm))[fm.free]))
 
 
 def solve_static(
@@ -319,12 +370,10 @@ def solve_static(
     xtol: float = 1e-8,
     max_iter: int = 50,
 ) -> tuple[jax.Array, SolveInfo]:
-    """Static equilibrium of the bar with the held layer at ``held``: Newton with H and a line search.
+    """Static equilibrium of the bar with the held layer at ``held``, by :func:`newton_step` iterations.
 
     Warm-started at ``x`` (the previous equilibrium: the branch it is on decides which way a compressed
-    bar buckles). Each iteration solves H_ff dx = f_free with the block-tridiagonal Cholesky factor of the
-    exact Hessian (MuJoCo's positive semi-definite H where the exact one is not positive definite) and
-    picks the largest step 2^-k (k < 6) that decreases the energy enough (Armijo).
+    bar buckles).
 
     Args:
       x: (nvert, 3) starting positions, m.  held: (n_per, 3) gripper-held vertex positions, m.
@@ -333,39 +382,17 @@ def solve_static(
     Returns:
       (x, info): the equilibrium positions (nvert, 3) and a :class:`SolveInfo`.
     """
-    free = fm.free
-    x = x.at[fm.held].set(held).at[: fm.n_per].set(fm.x0[: fm.n_per])
-    nf, nb = fm.n_free_layers, fm.block
+    x = x.at[: fm.n_per].set(fm.x0[: fm.n_per])
 
-    def total_force(x):
-        return (elastic_force(fm, x) + gravity_force(fm))[free]
-
-    def newton(carry):
-        x, it, _ = carry
-        f = total_force(x).reshape(nf, nb)
-        # Newton with the exact Hessian (quadratic convergence, also through compressed states); where
-        # that is not positive definite (near a buckling point), with MuJoCo's semi-definite H instead.
-        exact = block_solve(block_cholesky(*hessian_blocks(fm, x, 1.0)), f)
-
-        def safe(_):
-            diag, upper = hessian_blocks(fm, x)
-            return block_solve(block_cholesky(diag + 1e-9 * jnp.eye(nb), upper), f)
-
-        usable = jnp.all(jnp.isfinite(exact)) & (jnp.sum(exact * f) > 0)
-        dx = jax.lax.cond(usable, lambda _: exact, safe, None).reshape(-1, 3)
-        f = f.reshape(-1, 3)
-        e0 = energy(fm, x)
-        slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0 (> 0 for a descent direction)
-        trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(_ALPHAS)
-        ok = trial <= e0 - 1e-4 * _ALPHAS * slope + 1e-13 * (1.0 + jnp.abs(e0))
-        alphas = jnp.asarray(_ALPHAS)
-        alpha = jnp.where(jnp.any(ok), alphas[jnp.argmax(ok)], alphas[-1])
-        return x.at[free].add(alpha * dx), it + 1, jnp.max(jnp.abs(alpha * dx))
+    def body(carry):
+        x, it, _, shift = carry
+        x, step, failed = newton_step(fm, x, held, shift)
+        return x, it + 1, step, next_shift(shift, failed)
 
     def not_done(carry):
-        _, it, dmax = carry
-        return (dmax > xtol) & (it < max_iter)
+        _, it, step, _ = carry
+        return (step > xtol) & (it < max_iter)
 
-    x, it, dmax = jax.lax.while_loop(not_done, newton, (x, jnp.int32(0), jnp.asarray(jnp.inf, x.dtype)))
-    residual = jnp.max(jnp.abs(total_force(x)))
-    return x, SolveInfo(iterations=it, residual=residual, step=dmax, converged=dmax <= xtol)
+    init = (x.at[fm.held].set(held), jnp.int32(0), jnp.asarray(jnp.inf, x.dtype), jnp.zeros((), x.dtype))
+    x, it, step, _ = jax.lax.while_loop(not_done, body, init)
+    return x, SolveInfo(iterations=it, residual=residual_force(fm, x), step=step, converged=step <= xtol)

@@ -8,6 +8,7 @@ Units: metres, radians; quaternions (w, x, y, z); everything per single arm conf
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -169,8 +170,8 @@ def ik(
       max_step: largest joint change per iteration (rad).
       pos_tol, rot_tol: acceptance tolerances (m, rad).
 
-    Each iteration takes a DLS step, projects onto the joint limits and repeats the step with the
-    joints that sit on a limit and push outwards frozen. A second solve without limits runs
+    Each iteration takes a DLS step with the joints frozen that sit on a limit and whose descent
+    direction (J^T e) points outwards, then clips onto the limits. A second solve without limits runs
     alongside: if it reaches the target and the limited one does not, the reason is "joint limit"
     (its solution is used when wrapping the joints by 2 pi brings it inside the limits).
     A rejected command returns the best limited configuration found; non-finite input returns q0.
@@ -194,9 +195,9 @@ def ik(
 
     def step(q, limited):
         err, jac = residual(q)
-        dq = dls(jac, err)
-        # Active set: freeze joints on a limit whose step points out of the range, re-solve.
-        blocked = limited & (((q <= lo) & (dq < 0)) | ((q >= hi) & (dq > 0)))
+        # Active set: freeze the joints on a limit whose descent direction J^T e points outwards.
+        g = jac.T @ err
+        blocked = limited & (((q <= lo) & (g < 0)) | ((q >= hi) & (g > 0)))
         dq = jnp.where(blocked, 0.0, dls(jnp.where(blocked, 0.0, jac), err))
         dq = dq * jnp.minimum(1.0, max_step / (jnp.max(jnp.abs(dq)) + 1e-12))
         q = q + dq
@@ -242,6 +243,7 @@ def check_pose_input(pos, quat) -> tuple[np.ndarray, np.ndarray]:
     return pos, quat
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def sample_workspace_poses(key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
     """n TCP target poses of the task workspace: positions (n, 3) m uniform in the box, orientations
     (n, 4) wxyz = pointing down R_x(pi) times R_x(a) R_y(b), a, b uniform in +-WORKSPACE_TILT."""

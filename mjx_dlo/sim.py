@@ -116,11 +116,12 @@ def move_tcp(
     pos: jax.Array,
     quat: jax.Array,
     *,
-    max_substep: float = 0.01,
-    max_subrot: float = 0.05,
+    max_substep: float = 0.015,
+    max_subrot: float = 0.075,
     max_substeps: int = 64,
     xtol: float = 1e-8,
-    max_iter: int = 50,
+    xtol_path: float = 1e-5,
+    max_iter: int = 40,
 ) -> SimState:
     """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
 
@@ -128,29 +129,57 @@ def move_tcp(
     input), or one after which no equilibrium is found, leaves the state as it was with ``rejected`` set and
     ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
 
+    The equilibria along the path are found by one flat loop of Newton iterations
+    (:func:`mjx_dlo.flex.newton_step`), so that under ``vmap`` the batch costs as many iterations as its
+    slowest member: an intermediate equilibrium is accepted at ``xtol_path`` and the next one is
+    predicted by extrapolating the last two (the first by carrying the gripper's motion down the bar with
+    a weight growing from 0 at the clamp to 1 at the top); the final one is converged to ``xtol``.
+
     Args:
       max_substep, max_subrot: longest TCP move (m) / turn (rad) between two equilibria along the path.
       max_substeps: cap on the number of sub-steps (longer paths take longer sub-steps).
-      xtol, max_iter: Newton tolerance (m) and iteration budget per sub-step (:func:`flex.solve_static`).
+      xtol, xtol_path: Newton tolerances (largest vertex step, m) for the final and intermediate equilibria.
+      max_iter: Newton iteration budget per sub-step.
     """
+    fm = model.flex
     pos = jnp.asarray(pos, jnp.float64)
     quat = jnp.asarray(quat, jnp.float64)
     res = robot.ik(model.arm, state.q, pos, quat)
     n = jnp.where(res.ok, joint_path_substeps(model, state.q, res.q, max_substep, max_subrot, max_substeps), 0)
     q0, q1 = state.q, res.q
+    weight = jnp.repeat(jnp.linspace(0.0, 1.0, fm.n_layers), fm.n_per)[:, None]
 
-    def body(carry):
-        k, x, iters, conv, resid = carry
-        qk = q0 + (k + 1) / n * (q1 - q0)
-        p, r = robot.tcp_pose(model.arm, qk)
-        x, info = flex.solve_static(model.flex, x, scene.held_positions(model, p, r), xtol=xtol, max_iter=max_iter)
-        return k + 1, x, iters + info.iterations, conv & info.converged, info.residual
+    def pose_at(k):
+        return robot.tcp_pose(model.arm, q0 + k / jnp.maximum(n, 1) * (q1 - q0))
 
-    init = (jnp.int32(0), state.x, jnp.int32(0), jnp.asarray(True), jnp.asarray(0.0))
-    _, x, iters, conv, resid = jax.lax.while_loop(lambda c: c[0] < n, body, init)
+    def carry_down(x, a, b):
+        """Move the bar with the gripper's rigid motion a -> b, weighted along the bar."""
+        moved = b[0] + (x - a[0]) @ (b[1] @ a[1].T).T
+        return x + weight * (moved - x)
+
+    def body(c):
+        k, x, x_prev, it, shift = c
+        p, r = pose_at(k)
+        x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift)
+        conv = step <= jnp.where(k == n, xtol, xtol_path)
+        advance = conv & (k < n)
+        x_next = jnp.where(advance, 2.0 * x_new - x_prev, x_new)
+        return (
+            jnp.where(conv, k + 1, k),
+            x_next,
+            jnp.where(advance, x_new, x_prev),
+            it + 1,
+            flex.next_shift(shift, failed),
+        )
+
+    x_start = carry_down(state.x, pose_at(0), pose_at(1))
+    init = (jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64))
+    budget = max_iter * n
+    k, x, _, iters, _ = jax.lax.while_loop(lambda c: (c[0] <= n) & (c[3] < budget), body, init)
+    conv = k > n
 
     finite = jnp.all(jnp.isfinite(x))
-    inside = jnp.max(jnp.abs(x - model.flex.x0)) < 5.0
+    inside = jnp.max(jnp.abs(x - fm.x0)) < 5.0
     diverged = res.ok & ~(finite & inside)
     applied = res.ok & ~diverged & conv
     reason = jnp.where(res.ok, jnp.where(applied, 0, len(robot.REASONS)), res.reason).astype(jnp.int32)
@@ -166,7 +195,7 @@ def move_tcp(
         reason=reason,
         diverged=diverged,
         iterations=iters,
-        residual=keep(resid, state.residual),
+        residual=keep(flex.residual_force(fm, x), state.residual),
     )
 
 

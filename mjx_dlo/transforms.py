@@ -15,12 +15,14 @@ def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
     """Hamilton product a * b of two (4,) quaternions (rotation b first, then a)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return jnp.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    return jnp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def quat_conj(q: jax.Array) -> jax.Array:
@@ -31,23 +33,27 @@ def quat_conj(q: jax.Array) -> jax.Array:
 def quat_to_mat(q: jax.Array) -> jax.Array:
     """(4,) quaternion (normalised here) -> (3, 3) rotation matrix."""
     w, x, y, z = q / jnp.linalg.norm(q)
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return jnp.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def mat_to_quat(r: jax.Array) -> jax.Array:
     """(3, 3) rotation matrix -> unit (4,) quaternion with w >= 0 (Shepperd's method, branch-free)."""
     tr = r[0, 0] + r[1, 1] + r[2, 2]
     # Row k is 4 q_k q scaled: pick the one with the largest diagonal term for stability.
-    cands = jnp.array([
-        [1 + tr, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]],
-        [r[2, 1] - r[1, 2], 1 + r[0, 0] - r[1, 1] - r[2, 2], r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]],
-        [r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1 - r[0, 0] + r[1, 1] - r[2, 2], r[1, 2] + r[2, 1]],
-        [r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1 - r[0, 0] - r[1, 1] + r[2, 2]],
-    ])
+    cands = jnp.array(
+        [
+            [1 + tr, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]],
+            [r[2, 1] - r[1, 2], 1 + r[0, 0] - r[1, 1] - r[2, 2], r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]],
+            [r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1 - r[0, 0] + r[1, 1] - r[2, 2], r[1, 2] + r[2, 1]],
+            [r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1 - r[0, 0] - r[1, 1] + r[2, 2]],
+        ]
+    )
     q = cands[jnp.argmax(jnp.array([tr, r[0, 0], r[1, 1], r[2, 2]]))]
     q = q / jnp.linalg.norm(q)
     return jnp.where(q[0] < 0, -q, q)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import functools
+import inspect
 from pathlib import Path
 
 import jax
@@ -15,7 +15,6 @@ from mjx_dlo import robot, transforms
 
 PANDA_XML = Path(__file__).resolve().parents[1] / "assets" / "panda.xml"
 HOME = jnp.array(robot.HOME_Q)
-STRICT = {"pos_tol": 1e-3, "rot_tol": np.radians(0.5)}  # "well converged": 1 mm, 0.5 degree
 
 
 @pytest.fixture(scope="module")
@@ -28,15 +27,27 @@ def arm(model) -> robot.Arm:
     return robot.arm_from_model(model)
 
 
-@functools.cache
-def batched_ik(**kw):
-    """jit(vmap(ik)) over (q0, pos, quat), compiled once per keyword set (and batch shape)."""
-    return jax.jit(jax.vmap(functools.partial(robot.ik, **kw), in_axes=(None, 0, 0, 0)))
+IK_DEFAULTS = {k: inspect.signature(robot.ik).parameters[k].default for k in ("iters", "pos_tol", "rot_tol")}
+
+
+@jax.jit
+def _batched_ik(arm, q0, pos, quat, iters, pos_tol, rot_tol):
+    # iters and tolerances traced, so every call with the same batch size shares one compilation.
+    return jax.vmap(lambda q, p, qq: robot.ik(arm, q, p, qq, iters=iters, pos_tol=pos_tol, rot_tol=rot_tol))(
+        q0, pos, quat
+    )
 
 
 def solve(arm, q0, pos, quat, **kw) -> robot.IKResult:
-    q0 = jnp.broadcast_to(q0, (len(pos), 7))
-    return batched_ik(**kw)(arm, q0, jnp.asarray(pos), jnp.asarray(quat))
+    """Batched IK over targets pos (n, 3), quat (n, 4) from q0 (7,) or (n, 7).
+
+    The batch is padded to a multiple of 256 so that all tests share two compilations.
+    """
+    n = len(pos)
+    pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[:1], (-n % 256, *x.shape[1:]))])  # noqa: E731
+    q0 = jnp.broadcast_to(jnp.asarray(q0), (n, 7))
+    res = _batched_ik(arm, pad(q0), pad(jnp.asarray(pos)), pad(jnp.asarray(quat)), **(IK_DEFAULTS | kw))
+    return jax.tree.map(lambda x: x[:n], res)
 
 
 def random_q(arm: robot.Arm, n: int, seed: int = 0) -> np.ndarray:
@@ -71,14 +82,17 @@ def test_home_pose(arm, model):
 
 
 def test_tcp_pose_matches_mujoco(arm, model):
-    fk = jax.jit(jax.vmap(lambda q: robot.tcp_pose_quat(arm, q)))
     qs = random_q(arm, 50)
-    ps, quats = fk(jnp.asarray(qs))
-    for q, p, quat in zip(qs, np.asarray(ps), np.asarray(quats), strict=True):
+    ps, rs = jax.jit(jax.vmap(lambda q: robot.tcp_pose(arm, q)))(jnp.asarray(qs))
+    ps_q, quats = jax.jit(jax.vmap(lambda q: robot.tcp_pose_quat(arm, q)))(jnp.asarray(qs))
+    for q, p, r, p_q, quat in zip(qs, ps, rs, ps_q, quats, strict=True):
         p_mj, r_mj = mj_tcp(model, q)
         np.testing.assert_allclose(p, p_mj, atol=1e-10)
-        np.testing.assert_allclose(transforms.quat_to_mat(quat), r_mj, atol=1e-10)
-        np.testing.assert_allclose(robot.tcp_pose(arm, jnp.asarray(q))[1], r_mj, atol=1e-10)
+        np.testing.assert_allclose(r, r_mj, atol=1e-10)
+        np.testing.assert_allclose(p_q, p_mj, atol=1e-10)
+        quat_mj = np.zeros(4)
+        mujoco.mju_mat2Quat(quat_mj, r_mj.ravel())
+        np.testing.assert_allclose(quat, quat_mj * np.sign(quat_mj[0]), atol=1e-10)
 
 
 def test_arm_inside_a_larger_model():
@@ -125,6 +139,7 @@ def test_jacobian_matches_finite_differences_and_mujoco(arm, model):
     jacp, jacr = np.zeros((3, 7)), np.zeros((3, 7))
     jac_fn = jax.jit(lambda q: robot.tcp_jacobian(arm, q))
     pose = jax.jit(lambda q: robot.tcp_pose(arm, q))
+    jac_pos = jax.jit(jax.jacfwd(lambda q: robot.tcp_pose(arm, q)[0]))  # autodiff reference
     h = 1e-6
     for q in random_q(arm, 10, seed=2):
         jac = np.asarray(jac_fn(jnp.asarray(q)))
@@ -136,7 +151,7 @@ def test_jacobian_matches_finite_differences_and_mujoco(arm, model):
             fd[:3, j] = (pp - pm) / (2 * h)
             fd[3:, j] = transforms.rotation_error(rp, rm) / (2 * h)  # world angular velocity
         np.testing.assert_allclose(jac, fd, atol=1e-7)
-        np.testing.assert_allclose(jac[:3], jax.jacfwd(lambda q: robot.tcp_pose(arm, q)[0])(q), atol=1e-12)
+        np.testing.assert_allclose(jac[:3], jac_pos(jnp.asarray(q)), atol=1e-12)
 
         d.qpos[:] = q
         mujoco.mj_kinematics(model, d)
@@ -146,10 +161,11 @@ def test_jacobian_matches_finite_differences_and_mujoco(arm, model):
 
 
 def test_ik_reaches_workspace(arm):
-    pos, quat = robot.sample_workspace_poses(jax.random.PRNGKey(0), 2000)
+    pos, quat = robot.sample_workspace_poses(jax.random.PRNGKey(0), 2048)
     res = solve(arm, HOME, pos, quat)
-    # A long solve with strict tolerances tells which targets are reachable at all.
-    careful = solve(arm, HOME, pos, quat, iters=200, **STRICT)
+    # A long solve tells which targets are reachable at all: those it solves to 1 um / 1 urad
+    # (targets just out of reach end at a least-squares compromise instead).
+    careful = solve(arm, HOME, pos, quat, iters=150, pos_tol=1e-6, rot_tol=1e-6)
     reachable = np.asarray(careful.ok)
     assert reachable.mean() > 0.85
     # Every reachable target is reached by the default solve, well converged, within the limits.
@@ -159,7 +175,7 @@ def test_ik_reaches_workspace(arm):
     lo, hi = np.asarray(arm.jnt_range).T
     assert np.all((res.q >= lo) & (res.q <= hi))
     # The reported pose errors are the true ones (MuJoCo-independent check via FK).
-    p, r = jax.vmap(lambda q: robot.tcp_pose(arm, q))(res.q)
+    p, r = jax.jit(jax.vmap(lambda q: robot.tcp_pose(arm, q)))(res.q)
     np.testing.assert_allclose(res.pos_error, np.linalg.norm(p - pos, axis=-1), atol=1e-12)
     # At least 90 % of the box is accepted under the product tolerance (1 cm); ~9 % of it (the far,
     # high corners with the hand tilted) cannot be reached by the Panda from any start.
@@ -192,7 +208,7 @@ def test_ik_non_finite_input(arm):
         (HOME, pos, quat),
     ]
     q0s, ps, qqs = (jnp.stack(c) for c in zip(*cases, strict=True))
-    res = jax.jit(jax.vmap(robot.ik, in_axes=(None, 0, 0, 0)))(arm, q0s, ps, qqs)
+    res = solve(arm, q0s, ps, qqs)
     np.testing.assert_array_equal(res.reason, [4, 4, 4, 4, 0])
     np.testing.assert_array_equal(res.ok, [False] * 4 + [True])
     assert np.all(np.isfinite(res.q))
@@ -238,5 +254,6 @@ def test_transforms():
         e = transforms.rotation_error(ra, rb)
         angle = np.linalg.norm(e)
         np.testing.assert_allclose(transforms.axis_angle_to_mat(e / angle, angle) @ rb, ra, atol=1e-12)
-    np.testing.assert_allclose(transforms.mat_to_axis_angle(transforms.rot_z(np.pi - 1e-9)), [0, 0, np.pi - 1e-9])
+    near_pi = np.pi - 1e-9
+    np.testing.assert_allclose(transforms.mat_to_axis_angle(transforms.rot_z(near_pi)), [0, 0, near_pi])
     np.testing.assert_allclose(transforms.mat_to_axis_angle(np.eye(3)), np.zeros(3))
