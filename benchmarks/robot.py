@@ -7,6 +7,7 @@ Times are medians over ``reps`` calls after compilation (``block_until_ready``),
 from __future__ import annotations
 
 import argparse
+import inspect
 import time
 from pathlib import Path
 
@@ -70,7 +71,11 @@ def main() -> None:
             out[i, :3], out[i, 3:] = jacp, jacr
         return out
 
-    def mj_ik(iters: int = 50, damping: float = 1e-3, rot_weight: float = 0.2, max_step: float = 0.4):
+    kw = {
+        k: p.default for k, p in inspect.signature(robot.ik).parameters.items() if k not in "arm q0 pos quat"
+    }
+
+    def mj_ik(iters=kw["iters"], damping=kw["damping"], rot_weight=kw["rot_weight"], max_step=kw["max_step"]):
         """The same limited DLS iteration as robot.ik, on mj_kinematics + mj_jacSite (no free solve)."""
         w = np.array([1.0, 1.0, 1.0, rot_weight, rot_weight, rot_weight])
         out, dquat, err_quat = np.empty((args.n, 7)), np.zeros(4), np.zeros(4)
@@ -108,11 +113,11 @@ def main() -> None:
         ("tcp_jacobian  (jax jit+vmap)", median_time(lambda: jac(qs), args.reps), t_mj_jac),
         ("mj_kinematics+mj_comPos+mj_jacSite (C, loop)", t_mj_jac, t_mj_jac),
         (
-            "ik, 50 iters  (jax jit+vmap, limited + free)",
+            f"ik, {kw['iters']} iters  (jax jit+vmap, limited + free)",
             median_time(lambda: ik(home, pos, quat), args.reps),
             t_mj_ik,
         ),
-        ("ik, 50 iters  (C + numpy loop, limited only)", t_mj_ik, t_mj_ik),
+        (f"ik, {kw['iters']} iters  (C + numpy loop, limited only)", t_mj_ik, t_mj_ik),
     ]
     print(f"Panda kinematics, batch of {args.n}, {jax.devices()[0].platform}, median of {args.reps}")
     print(f"{'':46s} {'ms/batch':>9s} {'us/pose':>8s} {'speed-up vs C':>14s}")

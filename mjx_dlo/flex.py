@@ -35,6 +35,9 @@ _SIGMA = np.zeros((6, 4), dtype=np.float64)
 _SIGMA[np.arange(6), TET_EDGES[:, 0]] = 1.0
 _SIGMA[np.arange(6), TET_EDGES[:, 1]] = -1.0
 _SIGMA_OUTER = np.einsum("ep,eq->epq", _SIGMA, _SIGMA)
+# The 3 edges at each tet vertex and the sign of the vertex in each: (4, 3) each.
+_VERT_EDGES = np.array([np.flatnonzero(_SIGMA[:, p]) for p in range(4)])
+_VERT_SIGN = np.take_along_axis(_SIGMA.T, _VERT_EDGES, axis=1)
 
 
 @struct.dataclass
@@ -166,20 +169,32 @@ def energy(fm: FlexModel, x: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------------- the matrix H
 
 
-def _local_hessian(fm: FlexModel, x: jax.Array, compressive: float = 0.0) -> jax.Array:
+def _local_hessian(fm: FlexModel, x: jax.Array, compressive: jax.Array | float = 0.0) -> jax.Array:
     """Per-tet 12x12 Hessian blocks: (ntet, 4, 3, 4, 3), N/m.
 
     ``compressive=0`` gives MuJoCo's H (Gauss-Newton plus the tensile part of the geometric term, positive
     semi-definite); ``compressive=1`` the exact Hessian of :func:`energy` (may be indefinite).
+    The Gauss-Newton part 2 sum_ef sigma_e sigma_f^T K_ef g_e g_f^T is summed over the 3 edges at each
+    vertex only (sigma is sparse), which is about twice as fast as the dense contraction.
     """
     g = _edges(fm, x)
     t = _tension(fm, g)
-    # G[t, e, p, :] = sigma_e[p] g_e
-    gmat = _SIGMA[None, :, :, None] * g[:, :, None, :]  # (ntet, 6, 4, 3)
-    gn = 2.0 * jnp.einsum("tepi,tef,tfqj->tpiqj", gmat, fm.stiffness, gmat)
+    k = fm.stiffness
+    # z[t, p, f, i] = sum_{e at p} sigma_e[p] K_ef g_e,i
+    z = sum(
+        _VERT_SIGN[None, :, j, None, None] * k[:, _VERT_EDGES[:, j], :, None] * g[:, _VERT_EDGES[:, j], None, :]
+        for j in range(3)
+    )
+    # gn[t, p, q, i, j] = 2 sum_{f at q} sigma_f[q] z[t, p, f, i] g_f,j
+    gn = 2.0 * sum(
+        _VERT_SIGN[None, None, :, j, None, None]
+        * z[:, :, _VERT_EDGES[:, j], :, None]
+        * g[:, None, _VERT_EDGES[:, j], None, :]
+        for j in range(3)
+    )
     tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
     geo = jnp.einsum("te,epq->tpq", tg, _SIGMA_OUTER)
-    return gn + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
+    return jnp.transpose(gn, (0, 1, 3, 2, 4)) + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
 
 
 def hessian_blocks(fm: FlexModel, x: jax.Array, compressive: float = 0.0) -> tuple[jax.Array, jax.Array]:
@@ -332,12 +347,16 @@ def newton_step(
     return x.at[free].add(alpha * dx), step, failed
 
 
-def next_shift(shift: jax.Array, failed: jax.Array) -> jax.Array:
-    """Hessian shift (N/m) for the next Newton iteration: x10 (at least 1) after a failed factorisation,
-    /10 after a successful one (dropping to 0 below 1e-3)."""
-    grown = jnp.maximum(10.0 * shift, 1.0)
-    shrunk = jnp.where(shift < 1e-2, 0.0, 0.1 * shift)
-    return jnp.where(failed, grown, shrunk)
+def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:
+    """Hessian shift (N/m) for the next Newton iteration.
+
+    x4 (at least 10) after a failed factorisation; kept after the first success that follows a failure;
+    quartered after further successes (0 below 1e-2). This stays within a small factor above the magnitude
+    of the most negative curvature, where steps along the buckling mode are largest.
+    """
+    grown = jnp.maximum(4.0 * shift, 10.0)
+    shrunk = jnp.where(shift < 1e-2, 0.0, 0.25 * shift)
+    return jnp.where(failed, grown, jnp.where(failed_before, shift, shrunk))
 
 
 @struct.dataclass
@@ -385,14 +404,15 @@ def solve_static(
     x = x.at[: fm.n_per].set(fm.x0[: fm.n_per])
 
     def body(carry):
-        x, it, _, shift = carry
+        x, it, _, shift, failed_before = carry
         x, step, failed = newton_step(fm, x, held, shift)
-        return x, it + 1, step, next_shift(shift, failed)
+        return x, it + 1, step, next_shift(shift, failed, failed_before), failed
 
     def not_done(carry):
-        _, it, step, _ = carry
+        _, it, step, _, _ = carry
         return (step > xtol) & (it < max_iter)
 
-    init = (x.at[fm.held].set(held), jnp.int32(0), jnp.asarray(jnp.inf, x.dtype), jnp.zeros((), x.dtype))
-    x, it, step, _ = jax.lax.while_loop(not_done, body, init)
+    inf, zero, no = jnp.asarray(jnp.inf, x.dtype), jnp.zeros((), x.dtype), jnp.zeros((), bool)
+    init = (x.at[fm.held].set(held), jnp.int32(0), inf, zero, no)
+    x, it, step, _, _ = jax.lax.while_loop(not_done, body, init)
     return x, SolveInfo(iterations=it, residual=residual_force(fm, x), step=step, converged=step <= xtol)

@@ -64,19 +64,23 @@ def _id(m: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
     return i
 
 
-def arm_from_model(m: mujoco.MjModel) -> Arm:
-    """Read the Panda chain out of a compiled model (any model that contains ``assets/panda.xml``)."""
+def arm_from_model(m: mujoco.MjModel, prefix: str = "") -> Arm:
+    """Read the Panda chain out of a compiled model that contains ``assets/panda.xml``.
+
+    ``prefix`` is prepended to every name (e.g. the prefix given to ``MjSpec.attach``).
+    """
+    name = lambda obj, n: _id(m, obj, prefix + n)  # noqa: E731
     names = [f"link{i}" for i in range(1, 8)] + ["hand"]
-    bodies = [_id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
-    joints = [_id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}") for i in range(1, 8)]
-    site = _id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
-    link0 = _id(m, mujoco.mjtObj.mjOBJ_BODY, "link0")
-    for parent, child, name in zip([link0, *bodies[:-1]], bodies, names, strict=True):
+    bodies = [name(mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
+    joints = [name(mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}") for i in range(1, 8)]
+    site = name(mujoco.mjtObj.mjOBJ_SITE, "tcp")
+    link0 = name(mujoco.mjtObj.mjOBJ_BODY, "link0")
+    for parent, child, n in zip([link0, *bodies[:-1]], bodies, names, strict=True):
         if m.body_parentid[child] != parent:
-            raise ValueError(f"body {name!r} is not a child of the previous link")
-    for j, b, name in zip(joints, bodies[:-1], names[:-1], strict=True):
+            raise ValueError(f"body {n!r} is not a child of the previous link")
+    for j, b, n in zip(joints, bodies[:-1], names[:-1], strict=True):
         if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or m.jnt_bodyid[j] != b or m.body_jntnum[b] != 1:
-            raise ValueError(f"{name!r} must carry exactly one hinge joint")
+            raise ValueError(f"{n!r} must carry exactly one hinge joint")
     if m.body_jntnum[bodies[-1]] != 0 or m.site_bodyid[site] != bodies[-1]:
         raise ValueError("hand must have no joint and carry the 'tcp' site")
 
@@ -174,7 +178,8 @@ def ik(
     direction (J^T e) points outwards, then clips onto the limits. A second solve without limits runs
     alongside: if it reaches the target and the limited one does not, the reason is "joint limit"
     (its solution is used when wrapping the joints by 2 pi brings it inside the limits).
-    A rejected command returns the best limited configuration found; non-finite input returns q0.
+    A rejected command returns the best limited configuration found; non-finite input returns q0
+    (its non-finite entries set to 0, clipped into the limits).
     """
     lo, hi = arm.jnt_range[:, 0], arm.jnt_range[:, 1]
     qn = jnp.linalg.norm(quat)

@@ -158,7 +158,7 @@ def move_tcp(
         return x + weight * (moved - x)
 
     def body(c):
-        k, x, x_prev, it, shift = c
+        k, x, x_prev, it, shift, failed_before = c
         p, r = pose_at(k)
         x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift)
         conv = step <= jnp.where(k == n, xtol, xtol_path)
@@ -169,13 +169,14 @@ def move_tcp(
             x_next,
             jnp.where(advance, x_new, x_prev),
             it + 1,
-            flex.next_shift(shift, failed),
+            flex.next_shift(shift, failed, failed_before),
+            failed,
         )
 
     x_start = carry_down(state.x, pose_at(0), pose_at(1))
-    init = (jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64))
+    init = (jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64), jnp.zeros((), bool))
     budget = max_iter * n
-    k, x, _, iters, _ = jax.lax.while_loop(lambda c: (c[0] <= n) & (c[3] < budget), body, init)
+    k, x, _, iters, _, _ = jax.lax.while_loop(lambda c: (c[0] <= n) & (c[3] < budget), body, init)
     conv = k > n
 
     finite = jnp.all(jnp.isfinite(x))

@@ -55,11 +55,11 @@ def random_q(arm: robot.Arm, n: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(lo, hi, (n, 7))
 
 
-def mj_tcp(m: mujoco.MjModel, q: np.ndarray, adr=slice(0, 7)) -> tuple[np.ndarray, np.ndarray]:
+def mj_tcp(m: mujoco.MjModel, q: np.ndarray, adr=slice(0, 7), site="tcp") -> tuple[np.ndarray, np.ndarray]:
     d = mujoco.MjData(m)
     d.qpos[adr] = q
     mujoco.mj_kinematics(m, d)
-    s = m.site("tcp").id
+    s = m.site(site).id
     return d.site_xpos[s].copy(), d.site_xmat[s].reshape(3, 3).copy()
 
 
@@ -103,19 +103,13 @@ def test_arm_inside_a_larger_model():
     box.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05] * 3)
     frame = scene.worldbody.add_frame(pos=[0.1, -0.2, 0.3], quat=[np.cos(0.3), 0, 0, np.sin(0.3)])
     frame.attach_body(mujoco.MjSpec.from_file(str(PANDA_XML)).body("link0"), "arm/", "")
-    with pytest.raises(ValueError, match="link1"):  # names are looked up as given
-        robot.arm_from_model(scene.compile())
-    for b in scene.bodies:
-        b.name = b.name.removeprefix("arm/")
-    for j in scene.joints:
-        j.name = j.name.removeprefix("arm/")
-    for s in scene.sites:
-        s.name = s.name.removeprefix("arm/")
     m = scene.compile()
-    arm = robot.arm_from_model(m)
+    with pytest.raises(ValueError, match="link1"):  # names are looked up as given
+        robot.arm_from_model(m)
+    arm = robot.arm_from_model(m, prefix="arm/")
     assert arm.qpos_adr == tuple(range(7, 14)) and arm.dof_adr == tuple(range(6, 13))
     for q in random_q(arm, 5, seed=3):
-        p_mj, r_mj = mj_tcp(m, q, list(arm.qpos_adr))
+        p_mj, r_mj = mj_tcp(m, q, list(arm.qpos_adr), "arm/tcp")
         p, r = robot.tcp_pose(arm, jnp.asarray(q))
         np.testing.assert_allclose(p, p_mj, atol=1e-10)
         np.testing.assert_allclose(r, r_mj, atol=1e-10)
