@@ -53,8 +53,9 @@ class FlexModel:
       gravity: (3,) m/s^2.
       damping: () Rayleigh coefficient beta, s.
       timestep: () h of the ``discrete`` integrator, s.
-      hess_index: (ntet, 4, 3, 4, 3) int32 flat index of each local Hessian entry in the concatenated
-        [diagonal blocks, upper off-diagonal blocks, dump] buffer (dump for entries on fixed vertices).
+      assembly: (4 n_per^2, 16 tets_per_pair) 0/1 matrix summing the (vertex, vertex) entries of the local
+        Hessians of one layer pair's tets into the pair's (2 n_per) x (2 n_per) vertex blocks (the grid
+        repeats the same tets between every two layers; tets are sorted by layer pair).
       n_layers, n_per: static layer count and vertices per layer.
     """
 
@@ -66,7 +67,7 @@ class FlexModel:
     gravity: jax.Array
     damping: jax.Array
     timestep: jax.Array
-    hess_index: jax.Array
+    assembly: jax.Array
     n_layers: int = struct.field(pytree_node=False)
     n_per: int = struct.field(pytree_node=False)
 
@@ -90,26 +91,30 @@ class FlexModel:
         return slice((self.n_layers - 1) * self.n_per, self.n_layers * self.n_per)
 
 
-def hessian_scatter_index(tets: np.ndarray, n_layers: int, n_per: int) -> np.ndarray:
-    """Precompute where each local 12x12 tet Hessian entry lands in the block-tridiagonal buffer.
+def pair_assembly(tets: np.ndarray, n_layers: int, n_per: int) -> np.ndarray:
+    """The assembly matrix of :class:`FlexModel` for tets (ntet, 4) sorted by layer pair.
 
-    Returns (ntet, 4, 3, 4, 3) int32; entries coupling to a fixed vertex, or the lower off-diagonal
-    blocks (the transpose of the upper ones), point at the final dump slot.
+    Raises ValueError if a tet spans more than two layers or the layer pairs do not all hold the same
+    tets (shifted by a layer): then the Hessian is not block-tridiagonal with a repeating pattern.
     """
-    nf, nb = n_layers - 2, 3 * n_per
-    n_diag = nf * nb * nb
-    dump = n_diag + max(nf - 1, 0) * nb * nb
-    layer = tets // n_per - 1  # free-layer index of each tet vertex (-1 pinned, nf held)
-    local = tets % n_per
-    lp = layer[:, :, None, None, None]
-    lq = layer[:, None, None, :, None]
-    row = 3 * local[:, :, None, None, None] + np.arange(3)[None, None, :, None, None]
-    col = 3 * local[:, None, None, :, None] + np.arange(3)[None, None, None, None, :]
-    inside = (lp >= 0) & (lp < nf) & (lq >= 0) & (lq < nf)
-    diag = lp * nb * nb + row * nb + col
-    upper = n_diag + lp * nb * nb + row * nb + col
-    idx = np.where(inside & (lp == lq), diag, np.where(inside & (lq == lp + 1), upper, dump))
-    return np.broadcast_to(idx, (len(tets), 4, 3, 4, 3)).astype(np.int32)
+    layer = tets // n_per
+    lo = layer.min(axis=1)
+    if np.any(layer.max(axis=1) - lo > 1) or np.any(np.diff(lo) < 0):
+        raise ValueError("tetrahedra must join adjacent node layers only, sorted by layer pair")
+    n_pairs = n_layers - 1
+    if len(tets) % n_pairs:
+        raise ValueError("every layer pair must hold the same number of tetrahedra")
+    local = (tets - lo[:, None] * n_per).reshape(n_pairs, -1, 4)
+    if np.any(local != local[:1]):
+        raise ValueError("every layer pair must hold the same tetrahedra (a regular grid)")
+    pattern = local[0]
+    tpp = len(pattern)
+    a = np.zeros((2 * n_per, 2 * n_per, tpp, 4, 4))
+    for t in range(tpp):
+        for p in range(4):
+            for q in range(4):
+                a[pattern[t, p], pattern[t, q], t, p, q] = 1.0
+    return a.reshape(4 * n_per * n_per, tpp * 16)
 
 
 # --------------------------------------------------------------------------- forces and energy
@@ -170,12 +175,12 @@ def energy(fm: FlexModel, x: jax.Array) -> jax.Array:
 
 
 def _local_hessian(fm: FlexModel, x: jax.Array, compressive: jax.Array | float = 0.0) -> jax.Array:
-    """Per-tet 12x12 Hessian blocks: (ntet, 4, 3, 4, 3), N/m.
+    """Per-tet Hessian blocks, vertex pairs first: (ntet, 4, 4, 3, 3), N/m (entry [t, p, q, i, j]).
 
     ``compressive=0`` gives MuJoCo's H (Gauss-Newton plus the tensile part of the geometric term, positive
     semi-definite); ``compressive=1`` the exact Hessian of :func:`energy` (may be indefinite).
     The Gauss-Newton part 2 sum_ef sigma_e sigma_f^T K_ef g_e g_f^T is summed over the 3 edges at each
-    vertex only (sigma is sparse), which is about twice as fast as the dense contraction.
+    vertex only (sigma is sparse), about twice as fast as the dense contraction.
     """
     g = _edges(fm, x)
     t = _tension(fm, g)
@@ -194,21 +199,26 @@ def _local_hessian(fm: FlexModel, x: jax.Array, compressive: jax.Array | float =
     )
     tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
     geo = jnp.einsum("te,epq->tpq", tg, _SIGMA_OUTER)
-    return jnp.transpose(gn, (0, 1, 3, 2, 4)) + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
+    return gn + geo[..., None, None] * jnp.eye(3)
 
 
-def hessian_blocks(fm: FlexModel, x: jax.Array, compressive: float = 0.0) -> tuple[jax.Array, jax.Array]:
+def hessian_blocks(
+    fm: FlexModel, x: jax.Array, compressive: jax.Array | float = 0.0
+) -> tuple[jax.Array, jax.Array]:
     """H restricted to the free vertices, as block-tridiagonal blocks (``compressive``: see _local_hessian).
+
+    The local Hessians of each layer pair are summed into the pair's vertex blocks by one matrix
+    product with the constant ``fm.assembly`` (no scatter), then overlapping pairs are added.
 
     Returns:
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
       upper: (n_free_layers - 1, 3 n_per, 3 n_per) blocks H[k, k+1] (H[k+1, k] is their transpose).
     """
-    nf, nb = fm.n_free_layers, fm.block
-    n_diag = nf * nb * nb
-    buf = jnp.zeros(n_diag + (nf - 1) * nb * nb + 1, x.dtype)
-    buf = buf.at[fm.hess_index.reshape(-1)].add(_local_hessian(fm, x, compressive).reshape(-1))
-    return buf[:n_diag].reshape(nf, nb, nb), buf[n_diag:-1].reshape(nf - 1, nb, nb)
+    n, nb, n_pairs = fm.n_per, fm.block, fm.n_layers - 1
+    loc = _local_hessian(fm, x, compressive).reshape(n_pairs, -1, 9)
+    pair = jnp.einsum("ac,kcm->kam", fm.assembly, loc)  # (pairs, (2n)^2, 9)
+    pair = pair.reshape(n_pairs, 2 * n, 2 * n, 3, 3).transpose(0, 1, 3, 2, 4).reshape(n_pairs, 2 * nb, 2 * nb)
+    return pair[:-1, nb:, nb:] + pair[1:, :nb, :nb], pair[1:-1, :nb, nb:]
 
 
 def hessian_matvec(fm: FlexModel, x: jax.Array, u: jax.Array) -> jax.Array:

@@ -219,8 +219,10 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
     inv[order] = np.arange(len(order))
     x0 = d.flexvert_xpos[order].copy()
     tets = inv[m.flex_elem.reshape(-1, 4)]
+    by_pair = np.argsort((tets // p.section_nodes**2).min(axis=1), kind="stable")
+    tets = tets[by_pair]
     iu = np.triu_indices(6)
-    packed = m.flex_stiffness.reshape(-1, 24)[:, :21]
+    packed = m.flex_stiffness.reshape(-1, 24)[by_pair, :21]
     k = np.zeros((len(tets), 6, 6))
     k[:, iu[0], iu[1]] = packed
     k[:, iu[1], iu[0]] = packed
@@ -238,7 +240,7 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
         gravity=f64(m.opt.gravity),
         damping=f64(m.flex_damping[0]),
         timestep=f64(m.opt.timestep),
-        hess_index=jnp.asarray(flex.hessian_scatter_index(tets, p.layers, n_per)),
+        assembly=jnp.asarray(flex.pair_assembly(tets, p.layers, n_per)),
         n_layers=p.layers,
         n_per=n_per,
     )

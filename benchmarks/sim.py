@@ -1,0 +1,263 @@
+"""Control steps per second: the JAX flex engine (jit + vmap) against MuJoCo's C engine, side by side.
+
+A control step is the paper's: one TCP move of up to 4.5 cm per axis (inside the zeta = 0 pose box,
+gripper pointing down) followed by settling the bar. Both engines run the same random command sequence;
+MuJoCo's C engine runs one environment per thread on all cores, settling until the fastest vertex is below
+1e-4 m/s, with the fastest timestep of a small sweep whose settled feature points stay within 0.1 mm of
+the JAX equilibrium. Also reported: compile time, Newton iterations, peak memory (in a subprocess per
+batch size), and a profile of one Newton iteration.
+
+    python -m benchmarks.sim                      # the full table (a few minutes on 2 cores)
+    python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+POSE_LOW = np.array([0.404, -0.325, 0.221])
+POSE_HIGH = np.array([0.604, 0.325, 0.521])
+HOME_TCP = np.array([0.5545, 0.0, 0.5211])
+DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz of R_x(pi): TCP pointing down
+
+
+def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
+    """(n_steps, n_env, 3) TCP targets: a random walk of steps up to 4.5 cm per axis inside the pose box."""
+    rng = np.random.default_rng(seed)
+    pos = np.broadcast_to(HOME_TCP, (n_env, 3)).copy()
+    out = []
+    for _ in range(n_steps):
+        pos = np.clip(pos + rng.uniform(-0.045, 0.045, pos.shape), POSE_LOW, POSE_HIGH)
+        out.append(pos.copy())
+    return np.stack(out)
+
+
+def bench_jax(batch: int, steps: int, devices: int = 1) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_dlo import sim
+
+    model = sim.load()
+    cmd = commands(batch, steps + 1)
+    quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
+    move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
+    state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
+    if devices > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        mesh = Mesh(np.array(jax.devices()[:devices]), ("env",))
+        shard = NamedSharding(mesh, PartitionSpec("env"))
+        state = jax.device_put(state, shard)
+        quat = jax.device_put(quat, shard)
+    else:
+        shard = None
+    move = jax.jit(move)
+    put = (lambda a: jax.device_put(jnp.asarray(a), shard)) if shard else jnp.asarray
+    t0 = time.perf_counter()
+    state = move(state, put(cmd[0]), quat)
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    iters, rejected, diverged = [], 0, 0
+    t0 = time.perf_counter()
+    for k in range(1, steps + 1):
+        state = move(state, put(cmd[k]), quat)
+        jax.block_until_ready(state)
+        iters.append(np.asarray(state.iterations))
+        rejected += int(np.sum(state.rejected))
+        diverged += int(np.sum(state.diverged))
+    wall = time.perf_counter() - t0
+    it = np.stack(iters)
+    return {
+        "engine": "jax" if devices == 1 else f"jax x{devices} devices",
+        "batch": batch,
+        "ctrl_steps_per_s": batch * steps / wall,
+        "compile_s": compile_s,
+        "newton_iters_mean": float(it.mean()),
+        "newton_iters_batch_max_mean": float(it.max(axis=1).mean()),
+        "rejected": rejected,
+        "diverged": diverged,
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
+    }
+
+
+def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> tuple[dict, np.ndarray]:
+    import jax.numpy as jnp
+
+    from mjx_dlo import sim
+
+    model = sim.load()
+    ref = sim.MujocoBackend(model, timestep=timestep, threads=threads)
+    cmd = commands(n_env, steps + 1)
+    quat = np.broadcast_to(DOWN, (n_env, 4))
+    states = [ref.init() for _ in range(n_env)]
+    states = ref.move_tcp_batch(states, cmd[0], quat)  # warm-up: compiles the (JAX) IK
+    nsteps, warn = [], 0
+    t0 = time.perf_counter()
+    for k in range(1, steps + 1):
+        states = ref.move_tcp_batch(states, cmd[k], quat)
+        nsteps += [s.steps for s in states]
+        warn += sum(s.warnings for s in states)
+    wall = time.perf_counter() - t0
+    feats = np.stack([ref.features(s) for s in states])
+    del jnp
+    return {
+        "engine": f"mujoco C ({threads} threads, h={timestep:g} s)",
+        "batch": n_env,
+        "ctrl_steps_per_s": n_env * steps / wall,
+        "mj_steps_per_ctrl": float(np.mean(nsteps)),
+        "warnings": warn,
+        "unsettled": sum(not s.settled for s in states),
+    }, feats
+
+
+def jax_features(n_env: int, steps: int) -> np.ndarray:
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_dlo import sim
+
+    model = sim.load()
+    cmd = commands(n_env, steps + 1)
+    move = jax.jit(jax.vmap(lambda s, p: sim.move_tcp(model, s, p, jnp.asarray(DOWN))))
+    state = jax.vmap(lambda _: sim.init(model))(jnp.arange(n_env))
+    for k in range(steps + 1):
+        state = move(state, jnp.asarray(cmd[k]))
+    return np.asarray(jax.vmap(lambda s: sim.features(model, s))(state))
+
+
+def profile(batch: int = 256) -> list[tuple[str, float]]:
+    """Microseconds per environment of each part of one Newton iteration, at ``batch`` environments."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_dlo import flex, robot, sim
+
+    model = sim.load()
+    fm = model.flex
+    x = fm.x0 + 1e-3 * jax.random.normal(jax.random.PRNGKey(0), (batch, *fm.x0.shape))
+    held = fm.x0[fm.held]
+    blocks = jax.jit(jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)))(x)
+    blocks = (blocks[0] + 1e3 * jnp.eye(fm.block), blocks[1])
+    fac = jax.jit(jax.vmap(flex.block_cholesky))(*blocks)
+    rhs = jnp.ones((batch, fm.n_free_layers, fm.block))
+    q = jnp.broadcast_to(model.home_q, (batch, 7))
+    p = jnp.broadcast_to(jnp.asarray(HOME_TCP) - 0.02, (batch, 3))
+    quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
+    parts = [
+        ("elastic force", jax.vmap(lambda x: flex.elastic_force(fm, x)), (x,)),
+        ("energy", jax.vmap(lambda x: flex.energy(fm, x)), (x,)),
+        ("Hessian blocks", jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)), (x,)),
+        ("block Cholesky", jax.vmap(flex.block_cholesky), blocks),
+        ("block solve", jax.vmap(flex.block_solve), (fac, rhs)),
+        ("newton_step (all of it)", jax.vmap(lambda x: flex.newton_step(fm, x, held, 0.0)), (x,)),
+        ("IK (once per control step)", jax.vmap(lambda q, p, r: robot.ik(model.arm, q, p, r).q), (q, p, quat)),
+    ]
+    out = []
+    for name, fn, args in parts:
+        fn = jax.jit(fn)
+        jax.block_until_ready(fn(*args))
+        t0 = time.perf_counter()
+        for _ in range(5):
+            r = fn(*args)
+        jax.block_until_ready(r)
+        out.append((name, (time.perf_counter() - t0) / 5 / batch * 1e6))
+    return out
+
+
+def _subprocess(args: list[str], env: dict | None = None) -> dict:
+    cmd = [sys.executable, "-m", "benchmarks.sim", "--worker", *args]
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"worker {args} failed:\n{res.stderr[-3000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256, 1024])
+    ap.add_argument("--steps", type=int, default=5, help="timed control steps per batch size")
+    ap.add_argument("--mujoco-envs", type=int, default=16, help="environments for MuJoCo C")
+    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2])
+    ap.add_argument("--devices", type=int, default=1, help="also run JAX sharded over N host devices")
+    ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--json", help="write the results here as JSON")
+    args = ap.parse_args()
+
+    if args.worker:  # a fresh process per measurement: clean peak-memory numbers
+        kind, *rest = args.worker
+        if kind == "jax":
+            out = bench_jax(int(rest[0]), int(rest[1]), int(rest[2]))
+        else:
+            out = {"profile": profile(int(rest[0]))}
+        print(json.dumps(out))
+        return
+
+    threads = os.cpu_count() or 1
+    print(f"# benchmarks/sim.py  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}, "
+          f"{threads} cores, python {platform.python_version()}")
+    rows = []
+
+    # MuJoCo C: pick the fastest timestep whose settled shape matches the JAX equilibrium to 0.1 mm.
+    ref_feats = jax_features(args.mujoco_envs, args.steps)
+    best = None
+    for h in args.timesteps:
+        row, feats = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
+        row["max_diff_to_jax_mm"] = float(np.abs(feats - ref_feats).max() * 1e3)
+        print(json.dumps(row), flush=True)
+        if row["max_diff_to_jax_mm"] <= 0.1 and row["warnings"] == 0 and (
+            best is None or row["ctrl_steps_per_s"] > best["ctrl_steps_per_s"]
+        ):
+            best = row
+    if best is None:
+        raise SystemExit("no MuJoCo setting reached the JAX equilibrium within 0.1 mm")
+    rows.append(best)
+
+    for b in args.batches:
+        row = _subprocess(["jax", str(b), str(args.steps), "1"])
+        row["ratio_vs_mujoco"] = row["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+        if args.devices > 1:
+            flags = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={args.devices}"}
+            row = _subprocess(["jax", str(b), str(args.steps), str(args.devices)], flags)
+            row["ratio_vs_mujoco"] = row["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    try:
+        import mujoco_warp  # noqa: F401
+
+        print("MJX-Warp is installed but not benchmarked on the CPU by this script.")
+    except ImportError:
+        print("MJX-Warp (warp-lang) not installed: skipped.")
+
+    prof = _subprocess(["profile", "256"])["profile"]
+    print("\n| engine | envs | control steps/s | ratio vs MuJoCo C | Newton iters (mean / batch max) | peak RSS |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        if r["engine"].startswith("mujoco"):
+            print(f"| {r['engine']} | {r['batch']} | {r['ctrl_steps_per_s']:.1f} | 1.0 | "
+                  f"{r['mj_steps_per_ctrl']:.1f} mj_step per control step | |")
+        else:
+            print(f"| {r['engine']} | {r['batch']} | {r['ctrl_steps_per_s']:.1f} | {r['ratio_vs_mujoco']:.1f} | "
+                  f"{r['newton_iters_mean']:.1f} / {r['newton_iters_batch_max_mean']:.1f} | "
+                  f"{r['peak_rss_gb']:.2f} GB |")
+    print("\nOne Newton iteration at 256 environments, microseconds per environment:")
+    for name, us in prof:
+        print(f"  {name:28s} {us:8.1f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": rows, "profile": prof}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
