@@ -315,9 +315,6 @@ def step(fm: FlexModel, x: jax.Array, v: jax.Array, held_next: jax.Array) -> tup
 
 # --------------------------------------------------------------------------- statics
 
-_ALPHAS = np.array([1.0, 0.5, 0.25, 0.125])
-
-
 #: Largest vertex displacement one Newton step may take, m (a trust cap near buckling points).
 MAX_STEP = 0.05
 
@@ -325,19 +322,20 @@ MAX_STEP = 0.05
 def newton_step(
     fm: FlexModel, x: jax.Array, held: jax.Array, shift: jax.Array
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """One Newton iteration toward static equilibrium with the held layer at ``held`` (n_per, 3).
+    """One (Levenberg-Marquardt damped) Newton iteration toward static equilibrium.
 
     Solves (H + shift I) dx = f_free with the exact Hessian H of :func:`energy` (block-tridiagonal
-    Cholesky), caps the step at :data:`MAX_STEP`, and takes the largest of (1, 1/2, 1/4, 1/8) of it that
-    decreases the energy enough (Armijo). With ``shift = 0`` this is Newton's method (quadratic
-    convergence); past a buckling point the exact Hessian is indefinite, its factorisation fails, and the
-    caller retries with a larger shift (:func:`next_shift`), which steers along the buckling mode.
+    Cholesky), caps the step at :data:`MAX_STEP`, and takes it if it lowers the energy (Armijo), else
+    stays put. With ``shift = 0`` this is Newton's method (quadratic convergence). Past a buckling point
+    the exact Hessian is indefinite and its factorisation fails; after a failed or rejected step the caller
+    retries with a larger shift (:func:`next_shift`), which shortens the step and steers it along the
+    buckling mode. Two energy evaluations per iteration (a backtracking line search would need more).
 
     Args:
       x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.
     Returns:
-      (x, step, failed): new positions (nvert, 3); the largest vertex displacement taken, m (inf when the
-      shifted Hessian was not positive definite: then no step is taken and ``failed`` is True).
+      (x, step, failed): new positions (nvert, 3); the largest vertex displacement taken, m (inf when no
+      step was taken: then ``failed`` is True).
     """
     free, nf, nb = fm.free, fm.n_free_layers, fm.block
     x = x.at[fm.held].set(held)
@@ -346,15 +344,13 @@ def newton_step(
     dx = block_solve(block_cholesky(diag + shift * jnp.eye(nb), upper), f.reshape(nf, nb)).reshape(-1, 3)
     dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
     slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
-    failed = ~(jnp.all(jnp.isfinite(dx)) & (slope > 0))
-    dx = jnp.where(failed, 0.0, dx)
+    dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
     e0 = energy(fm, x)
-    trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(_ALPHAS)
-    ok = trial <= e0 - 1e-4 * _ALPHAS * slope + 1e-13 * (1.0 + jnp.abs(e0))
-    alphas = jnp.asarray(_ALPHAS)
-    alpha = jnp.where(jnp.any(ok), alphas[jnp.argmax(ok)], alphas[-1])
-    step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(alpha * dx)))
-    return x.at[free].add(alpha * dx), step, failed
+    x_new = x.at[free].add(dx)
+    decreased = energy(fm, x_new) <= e0 - 1e-4 * slope + 1e-13 * (1.0 + jnp.abs(e0))
+    failed = ~(jnp.isfinite(slope) & (slope > 0) & decreased)
+    step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
+    return jnp.where(failed, x, x_new), step, failed
 
 
 def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:
