@@ -317,6 +317,7 @@ def step(fm: FlexModel, x: jax.Array, v: jax.Array, held_next: jax.Array) -> tup
 
 #: Largest vertex displacement one Newton step may take, m (a trust cap near buckling points).
 MAX_STEP = 0.05
+_ALPHAS = np.array([1.0, 3.0, 9.0])
 
 
 def newton_step(
@@ -325,11 +326,11 @@ def newton_step(
     """One (Levenberg-Marquardt damped) Newton iteration toward static equilibrium.
 
     Solves (H + shift I) dx = f_free with the exact Hessian H of :func:`energy` (block-tridiagonal
-    Cholesky), caps the step at :data:`MAX_STEP`, and takes it if it lowers the energy (Armijo), else
-    stays put. With ``shift = 0`` this is Newton's method (quadratic convergence). Past a buckling point
+    Cholesky), caps the step at :data:`MAX_STEP`, and takes it (or 3 or 9 times it, whichever is lowest)
+    if it lowers the energy (Armijo), else stays put. With ``shift = 0`` this is Newton's method (quadratic convergence). Past a buckling point
     the exact Hessian is indefinite and its factorisation fails; after a failed or rejected step the caller
     retries with a larger shift (:func:`next_shift`), which shortens the step and steers it along the
-    buckling mode. Two energy evaluations per iteration (a backtracking line search would need more).
+    buckling mode.
 
     Args:
       x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.
@@ -346,11 +347,17 @@ def newton_step(
     slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
     dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
     e0 = energy(fm, x)
-    x_new = x.at[free].add(dx)
-    decreased = energy(fm, x_new) <= e0 - 1e-4 * slope + 1e-13 * (1.0 + jnp.abs(e0))
-    failed = ~(jnp.isfinite(slope) & (slope > 0) & decreased)
+    # Step lengths 1, 3, 9 (within MAX_STEP): the longer ones only win while a shifted step walks along
+    # a buckling mode (where the energy keeps falling), which they speed up; near a minimum alpha = 1 does.
+    alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+    alphas = jnp.maximum(alphas, 1.0)
+    trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(alphas)
+    ok = trial <= e0 - 1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
+    best = jnp.argmin(jnp.where(ok, trial, jnp.inf))
+    failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
+    dx = alphas[best] * dx
     step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
-    return jnp.where(failed, x, x_new), step, failed
+    return jnp.where(failed, x, x.at[free].add(dx)), step, failed
 
 
 def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:

@@ -1,0 +1,369 @@
+"""The pure-JAX flex engine (mjx_dlo.flex) against MuJoCo's C engine, autodiff and dense linear algebra.
+
+Two MuJoCo models serve as the reference:
+  * a bar-only model compiled from ``assets/dlo.xml`` with both end layers pinned (every vertex between
+    them is a free body with 3 slide joints, so MuJoCo's dofs are exactly the JAX free vertices), and
+  * the full scene ``model.mj_model`` (the top layer on the Panda's hand), compared on the free-vertex dofs
+    given by ``mujoco_backend.vertex_dofs``.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_dlo import flex, mujoco_backend, robot, scene, sim
+from mjx_dlo.transforms import mat_to_quat, rot_x, rot_y
+
+N_STATES = 6  # random deformed, moving states per force check
+FORCE_RTOL = 1e-9
+
+
+def rel_err(a, b) -> float:
+    """max |a - b| / max |b|."""
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def mj_warnings(d: mujoco.MjData) -> int:
+    return int(sum(w.number for w in d.warning))
+
+
+# --------------------------------------------------------------------------- bar-only reference model
+
+
+class Bar:
+    """The paper's bar alone, both end layers pinned; JAX FlexModel extracted from the same MjModel."""
+
+    def __init__(self):
+        p = scene.SceneParams().resolved()
+        root = scene._dlo_root(p, scene.ASSETS / "dlo.xml")
+        fc = root.find(".//flexcomp")
+        top = ET.SubElement(fc, "pin")
+        n, last = p.section_nodes - 1, p.layers - 1
+        top.set("gridrange", f"0 0 {last} {n} {n} {last}")
+        root.insert(0, ET.Element("option", timestep="0.005", integrator="discrete", solver="Newton",
+                                  iterations="5000", tolerance="1e-13", gravity="0 0 -9.81"))
+        self.m = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+        d = mujoco.MjData(self.m)
+        mujoco.mj_forward(self.m, d)
+        self.order = scene._layer_order(d.flexvert_xpos, p)
+        self.fm = scene._flex_model(self.m, self.order, p)
+        # qpos (= dof) addresses of each JAX vertex's 3 slide joints, -1 for the pinned ones.
+        self.dofs = -np.ones((len(self.order), 3), dtype=int)
+        for j, i in enumerate(self.order):
+            b = self.m.flex_vertbodyid[i]
+            if b > 0:
+                assert self.m.body_jntnum[b] == 3 and self.m.body_parentid[b] == 0
+                self.dofs[j] = self.m.jnt_qposadr[self.m.body_jntadr[b]] + np.arange(3)
+        self.free = self.dofs[:, 0] >= 0
+        self.body_pos = self.m.body_pos[self.m.flex_vertbodyid[self.order]]
+
+    def set_state(self, d: mujoco.MjData, x: np.ndarray, v: np.ndarray) -> None:
+        d.qpos[self.dofs[self.free]] = x[self.free] - self.body_pos[self.free]
+        d.qvel[self.dofs[self.free]] = v[self.free]
+
+    def positions(self, d: mujoco.MjData) -> np.ndarray:
+        mujoco.mj_kinematics(self.m, d)
+        mujoco.mj_flex(self.m, d)
+        return d.flexvert_xpos[self.order].copy()
+
+    def velocities(self, d: mujoco.MjData) -> np.ndarray:
+        v = np.zeros((len(self.order), 3))
+        v[self.free] = d.qvel[self.dofs[self.free]]
+        return v
+
+
+@pytest.fixture(scope="module")
+def bar() -> Bar:
+    b = Bar()
+    fm = b.fm
+    # The layout the JAX engine assumes: free vertices exactly between the two pinned layers.
+    assert b.m.nv == 3 * fm.n_per * fm.n_free_layers
+    assert np.all(b.free[fm.free]) and not np.any(b.free[: fm.n_per]) and not np.any(b.free[fm.held])
+    return b
+
+
+def random_state(fm: flex.FlexModel, rng: np.random.Generator, dx: float = 0.01, dv: float = 0.2):
+    """Rest shape with the free vertices perturbed by N(0, dx) m and moving at N(0, dv) m/s."""
+    x = np.asarray(fm.x0).copy()
+    v = np.zeros_like(x)
+    nfree = x[fm.free].shape
+    x[fm.free] += rng.normal(0.0, dx, nfree)
+    v[fm.free] = rng.normal(0.0, dv, nfree)
+    return x, v
+
+
+@pytest.fixture(scope="module")
+def jfuncs():
+    """jit-compiled engine functions (the FlexModel is an argument, so one compile per model shape)."""
+    return {
+        "elastic": jax.jit(flex.elastic_force),
+        "damping": jax.jit(flex.damping_force),
+        "gravity": jax.jit(flex.gravity_force),
+        "energy": jax.jit(flex.energy),
+        "grad": jax.jit(jax.grad(flex.energy, argnums=1)),
+        "hessian": jax.jit(jax.hessian(flex.energy, argnums=1)),
+        "blocks": jax.jit(flex.hessian_blocks, static_argnums=2),
+        "matvec": jax.jit(flex.hessian_matvec),
+        "step": jax.jit(flex.step),
+    }
+
+
+# --------------------------------------------------------------------------- forces vs MuJoCo
+
+
+def test_forces_match_mujoco_bar_only(bar, jfuncs):
+    rng = np.random.default_rng(0)
+    d = mujoco.MjData(bar.m)
+    fm = bar.fm
+    for _ in range(N_STATES):
+        x, v = random_state(fm, rng)
+        bar.set_state(d, x, v)
+        mujoco.mj_forward(bar.m, d)
+        np.testing.assert_allclose(bar.positions(d), x, atol=1e-12)  # the state went in as meant
+        idx = bar.dofs[bar.free]
+        fs = np.asarray(jfuncs["elastic"](fm, jnp.asarray(x)))[bar.free]
+        fd = np.asarray(jfuncs["damping"](fm, jnp.asarray(x), jnp.asarray(v)))[bar.free]
+        spring, damper = d.qfrc_spring[idx], d.qfrc_damper[idx]
+        assert np.max(np.abs(spring)) > 1.0 and np.max(np.abs(damper)) > 0.1  # a real deformation/motion
+        assert rel_err(fs, spring) <= FORCE_RTOL, rel_err(fs, spring)
+        assert rel_err(fd, damper) <= FORCE_RTOL, rel_err(fd, damper)
+        # Gravity: MuJoCo's bias force on a slide-joint vertex is its weight (minus sign convention).
+        fg = np.asarray(jfuncs["gravity"](fm))[bar.free]
+        np.testing.assert_allclose(fg, -d.qfrc_bias[idx], rtol=1e-12, atol=1e-15)
+
+
+def test_forces_match_mujoco_full_scene(model, jfuncs):
+    """On the scene MuJoCo steps (top layer on the hand), arm at home and at random nearby poses."""
+    m, fm = model.mj_model, model.flex
+    d = mujoco.MjData(m)
+    dofs = mujoco_backend.vertex_dofs(model)
+    free = dofs[:, 0] >= 0
+    # Exactly the JAX free vertices have slide joints (the pinned and held layers have none).
+    np.testing.assert_array_equal(np.flatnonzero(free), np.arange(fm.n_layers * fm.n_per)[fm.free])
+    rng = np.random.default_rng(1)
+    home = np.asarray(robot.HOME_Q)
+    for k in range(N_STATES):
+        x, v = random_state(fm, rng)
+        q = home if k < N_STATES // 2 else home + rng.normal(0.0, 0.03, 7)  # arm moves the held layer
+        qpos, qvel = mujoco_backend.to_mujoco(model, x, v, q)
+        d.qpos[:], d.qvel[:] = qpos, qvel
+        mujoco.mj_forward(m, d)
+        xm = mujoco_backend.vertex_positions(model, d)
+        np.testing.assert_allclose(xm[free], x[free], atol=1e-12)
+        if k < N_STATES // 2:  # at home the hand holds the top layer where it is at rest
+            np.testing.assert_allclose(xm[fm.held], np.asarray(fm.x0)[fm.held], atol=1e-9)
+        # JAX at MuJoCo's vertex positions (held layer where the hand put it; held/pinned velocity 0).
+        fs = np.asarray(jfuncs["elastic"](fm, jnp.asarray(xm)))[free]
+        fd = np.asarray(jfuncs["damping"](fm, jnp.asarray(xm), jnp.asarray(v)))[free]
+        spring, damper = d.qfrc_spring[dofs[free]], d.qfrc_damper[dofs[free]]
+        assert np.max(np.abs(spring)) > 1.0 and np.max(np.abs(damper)) > 0.1
+        assert rel_err(fs, spring) <= FORCE_RTOL, (k, rel_err(fs, spring))
+        assert rel_err(fd, damper) <= FORCE_RTOL, (k, rel_err(fd, damper))
+
+
+# --------------------------------------------------------------------------- energy
+
+
+def test_energy_gradient_is_minus_force(model, jfuncs):
+    fm = model.flex
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        x = jnp.asarray(random_state(fm, rng)[0])
+        grad = jfuncs["grad"](fm, x)
+        force = jfuncs["elastic"](fm, x) + jfuncs["gravity"](fm)
+        assert rel_err(grad, -force) <= 1e-9, rel_err(grad, -force)
+
+
+def test_energy_finite_differences(model, jfuncs):
+    fm = model.flex
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        x, _ = random_state(fm, rng)
+        direction = rng.normal(size=x.shape)
+        direction /= np.max(np.abs(direction))  # up to 1 m per unit step
+        slope = float(np.sum(np.asarray(jfuncs["grad"](fm, jnp.asarray(x))) * direction))
+        eps = 1e-6
+        e_plus = float(jfuncs["energy"](fm, jnp.asarray(x + eps * direction)))
+        e_minus = float(jfuncs["energy"](fm, jnp.asarray(x - eps * direction)))
+        fd = (e_plus - e_minus) / (2 * eps)
+        assert abs(slope) > 1e-2
+        assert abs(fd - slope) <= 1e-8 * abs(slope), (fd, slope)
+
+
+# --------------------------------------------------------------------------- the matrix H
+
+
+def dense_from_blocks(diag, upper) -> np.ndarray:
+    diag, upper = np.asarray(diag), np.asarray(upper)
+    n, b = diag.shape[0], diag.shape[1]
+    a = np.zeros((n * b, n * b))
+    for k in range(n):
+        a[k * b:(k + 1) * b, k * b:(k + 1) * b] = diag[k]
+    for k in range(n - 1):
+        a[k * b:(k + 1) * b, (k + 1) * b:(k + 2) * b] = upper[k]
+        a[(k + 1) * b:(k + 2) * b, k * b:(k + 1) * b] = upper[k].T
+    return a
+
+
+@pytest.fixture(scope="module")
+def deformed_states(model):
+    rng = np.random.default_rng(4)
+    return [random_state(model.flex, rng)[0] for _ in range(3)]
+
+
+def test_hessian_matvec_equals_blocks(model, jfuncs, deformed_states):
+    fm = model.flex
+    rng = np.random.default_rng(5)
+    for x in deformed_states:
+        dense = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
+        np.testing.assert_allclose(dense, dense.T, rtol=0, atol=1e-9 * np.abs(dense).max())
+        u = np.zeros_like(x)
+        u[fm.free] = rng.normal(size=u[fm.free].shape)
+        hu = np.asarray(jfuncs["matvec"](fm, jnp.asarray(x), jnp.asarray(u)))
+        ref = dense @ u[fm.free].reshape(-1)
+        assert rel_err(hu[fm.free].reshape(-1), ref) <= 1e-10, rel_err(hu[fm.free].reshape(-1), ref)
+        # The matvec over all vertices is the product with a symmetric matrix: <a, H b> = <b, H a>.
+        a, b = rng.normal(size=x.shape), rng.normal(size=x.shape)
+        ahb = np.sum(a * np.asarray(jfuncs["matvec"](fm, jnp.asarray(x), jnp.asarray(b))))
+        bha = np.sum(b * np.asarray(jfuncs["matvec"](fm, jnp.asarray(x), jnp.asarray(a))))
+        assert abs(ahb - bha) <= 1e-10 * abs(ahb)
+
+
+def test_exact_hessian_blocks_equal_autodiff(model, jfuncs, deformed_states):
+    fm = model.flex
+    nv = fm.x0.shape[0]
+    free_dofs = (np.arange(nv)[fm.free][:, None] * 3 + np.arange(3)).reshape(-1)
+    for x in deformed_states:
+        exact = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 1.0))
+        ad = np.asarray(jfuncs["hessian"](fm, jnp.asarray(x))).reshape(3 * nv, 3 * nv)[np.ix_(free_dofs, free_dofs)]
+        assert rel_err(exact, ad) <= 1e-8, rel_err(exact, ad)
+        # The state has compressed edges, so MuJoCo's H (tensile geometric term only) differs from it.
+        mj_h = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
+        assert rel_err(mj_h, ad) > 1e-4
+
+
+def test_mujoco_hessian_is_positive_semidefinite(model, jfuncs, deformed_states):
+    fm = model.flex
+    for x in [*deformed_states, random_state(fm, np.random.default_rng(6), dx=0.03)[0]]:
+        dense = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
+        eig = np.linalg.eigvalsh(0.5 * (dense + dense.T))
+        assert eig.min() >= -1e-9 * eig.max(), (eig.min(), eig.max())
+
+
+# --------------------------------------------------------------------------- block-tridiagonal solve
+
+
+@pytest.mark.parametrize("n, b", [(15, 12), (2, 5), (6, 1)])
+def test_block_solve_matches_dense(n, b):
+    rng = np.random.default_rng(7 + n)
+    # A = L L^T with L block lower-bidiagonal: symmetric positive definite and block-tridiagonal.
+    low = np.zeros((n * b, n * b))
+    for k in range(n):
+        low[k * b:(k + 1) * b, k * b:(k + 1) * b] = np.tril(rng.normal(0, 0.3, (b, b)), -1) + np.diag(
+            rng.uniform(1.0, 3.0, b))
+        if k:
+            low[k * b:(k + 1) * b, (k - 1) * b:k * b] = rng.normal(0, 0.5, (b, b))
+    a = low @ low.T
+    diag = np.stack([a[k * b:(k + 1) * b, k * b:(k + 1) * b] for k in range(n)])
+    upper = np.stack([a[k * b:(k + 1) * b, (k + 1) * b:(k + 2) * b] for k in range(n - 1)])
+    np.testing.assert_array_equal(dense_from_blocks(diag, upper), a)  # nothing outside the band
+    factor = jax.jit(flex.block_cholesky)(jnp.asarray(diag), jnp.asarray(upper))
+    for _ in range(3):
+        r = rng.normal(size=(n, b))
+        z = np.asarray(jax.jit(flex.block_solve)(factor, jnp.asarray(r)))
+        ref = np.linalg.solve(a, r.reshape(-1)).reshape(n, b)
+        assert rel_err(z, ref) <= 1e-10, rel_err(z, ref)
+
+
+def test_block_solve_physical_matrix(model, jfuncs, deformed_states):
+    """The system the discrete step solves, M + (h^2 + h beta) H: the residual of the solve is tiny."""
+    fm = model.flex
+    c = float(fm.timestep**2 + fm.timestep * fm.damping)
+    diag, upper = jfuncs["blocks"](fm, jnp.asarray(deformed_states[0]), 0.0)
+    m_free = np.repeat(np.asarray(fm.mass)[fm.free], 3).reshape(fm.n_free_layers, fm.block)
+    diag = c * np.asarray(diag) + np.stack([np.diag(mf) for mf in m_free])
+    upper = c * np.asarray(upper)
+    a = dense_from_blocks(diag, upper)
+    r = np.random.default_rng(8).normal(size=(fm.n_free_layers, fm.block))
+    z = np.asarray(flex.block_solve(flex.block_cholesky(jnp.asarray(diag), jnp.asarray(upper)), jnp.asarray(r)))
+    ref = np.linalg.solve(a, r.reshape(-1))
+    assert np.linalg.norm(a @ z.reshape(-1) - r.reshape(-1)) <= 1e-12 * np.linalg.norm(r)
+    assert rel_err(z.reshape(-1), ref) <= 1e-8, rel_err(z.reshape(-1), ref)
+
+
+# --------------------------------------------------------------------------- dynamics
+
+
+def test_trajectory_matches_mujoco_both_ends_held(bar, jfuncs):
+    """500 steps (h = 5 ms) of flex.step equal MuJoCo's mj_step from a deformed, moving state."""
+    fm = bar.fm
+    assert bar.m.opt.timestep == float(fm.timestep) == 0.005
+    rng = np.random.default_rng(9)
+    d = mujoco.MjData(bar.m)
+    x, v = random_state(fm, rng)
+    bar.set_state(d, x, v)
+    held = jnp.asarray(x[fm.held])
+    xj, vj = jnp.asarray(bar.positions(d)), jnp.asarray(v)
+    err_x = err_v = motion = 0.0
+    for _ in range(500):
+        mujoco.mj_step(bar.m, d)
+        xj, vj = jfuncs["step"](fm, xj, vj, held)
+        xm, vm = bar.positions(d), bar.velocities(d)
+        err_x = max(err_x, float(np.max(np.abs(xm - np.asarray(xj)))))
+        err_v = max(err_v, float(np.max(np.abs(vm - np.asarray(vj)))))
+        motion = max(motion, float(np.max(np.abs(xm - x))))
+    assert mj_warnings(d) == 0, [w.number for w in d.warning]
+    assert motion > 0.01  # the bar really moved (it swings and sags under gravity)
+    assert err_x <= 1e-8, err_x
+    assert err_v <= 1e-7, err_v
+    assert np.all(np.isfinite(np.asarray(xj)))
+
+
+def test_trajectory_with_moving_gripper_matches_mujoco(model):
+    """Full scene: the arm follows a joint path (200 steps) then holds still (100 steps)."""
+    h = float(model.flex.timestep)
+    ref = mujoco_backend.MujocoBackend(model, timestep=h)
+    m = ref.m
+    home = np.asarray(model.home_q)
+    p0, r0 = robot.tcp_pose(model.arm, model.home_q)
+    target = np.asarray(p0) + np.array([0.03, -0.04, -0.05])
+    quat = mat_to_quat(r0 @ rot_x(0.2) @ rot_y(-0.15))
+    res = robot.ik(model.arm, model.home_q, jnp.asarray(target), quat)
+    assert bool(res.ok)
+    q1 = np.asarray(res.q)
+    n_move, n_hold = 200, 100
+    s = np.concatenate([0.5 - 0.5 * np.cos(np.pi * np.arange(n_move + 1) / n_move), np.ones(n_hold)])
+    qs = home + s[:, None] * (q1 - home)
+
+    d = mujoco.MjData(m)
+    st0 = ref.init()
+    d.qpos[:], d.qvel[:] = st0.qpos, st0.qvel
+    arm_q, arm_v = list(model.arm.qpos_adr), list(model.arm.dof_adr)
+    state = sim.init(model)
+    step = jax.jit(lambda st, q: sim.step(model, st, q))
+    err, motion = 0.0, 0.0
+    x0 = np.asarray(model.flex.x0)
+    for k in range(len(qs) - 1):
+        d.qpos[arm_q], d.qvel[arm_v] = qs[k], (qs[k + 1] - qs[k]) / h
+        mujoco.mj_step(m, d)
+        d.qpos[arm_q], d.qvel[arm_v] = qs[k + 1], 0.0
+        state = step(state, jnp.asarray(qs[k + 1]))
+        xm = mujoco_backend.vertex_positions(model, d)
+        err = max(err, float(np.max(np.abs(xm - np.asarray(state.x)))))
+        motion = max(motion, float(np.max(np.abs(xm - x0))))
+    assert mj_warnings(d) == 0, [w.number for w in d.warning]
+    assert motion > 0.03
+    # The held layer: JAX puts it where the hand is at q_{k+1}.
+    xm = mujoco_backend.vertex_positions(model, d)
+    np.testing.assert_allclose(np.asarray(state.x)[model.flex.held], xm[model.flex.held], atol=1e-9)
+    # Issue requirement: within 1 mm. The only modelling difference is the held layer's velocity during a
+    # step (JAX: the chord (x_{k+1} - x_k) / h; MuJoCo: the hand's velocity J(q_k) qdot at the start of the
+    # step), a few micrometres here; 0.1 mm still leaves a wide margin.
+    assert err <= 1e-4, f"max vertex distance JAX vs MuJoCo over the trajectory: {err:.3e} m (limit 1 mm)"

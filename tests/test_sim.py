@@ -1,0 +1,300 @@
+"""The simulator API (mjx_dlo.sim): quasi-static control steps against MuJoCo's C engine (MujocoBackend),
+equilibria checked in MuJoCo's own forces, batching, rejection of bad commands, and scene variants."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_dlo import mujoco_backend, robot, scene, sim
+from mjx_dlo.transforms import mat_to_quat, rot_x, rot_y
+
+N_POSES = 20
+BOX_LOW = np.array([0.404, -0.25, 0.271])
+BOX_HIGH = np.array([0.604, 0.25, 0.521])
+TILT = 0.5
+MAX_COMMAND = 0.045  # longest TCP move of one control step, m (the paper's control steps)
+FEATURE_TOL = 1e-3  # JAX vs MuJoCo feature points, m (issue requirement)
+MJ_SETTLE_TOL = 1e-6  # MuJoCo reference: settle until the fastest vertex is slower than this, m/s
+
+
+def down_quat(a: float = 0.0, b: float = 0.0) -> np.ndarray:
+    """TCP pointing down, tilted by a about x and b about y (rad), wxyz."""
+    return np.asarray(mat_to_quat(rot_x(jnp.pi) @ rot_x(a) @ rot_y(b)))
+
+
+def batch(tree, n: int):
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), tree)
+
+
+def select(mask, new, old):
+    """Per-environment where(mask, new, old) over a batched state."""
+    return jax.tree.map(lambda a, b: jnp.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b), new, old)
+
+
+@pytest.fixture(scope="module")
+def move(model):
+    """jit(sim.move_tcp) for one environment."""
+    return jax.jit(lambda s, p, q: sim.move_tcp(model, s, p, q))
+
+
+@pytest.fixture(scope="module")
+def move_batch(model):
+    """jit(vmap(sim.move_tcp)) (recompiled per batch size)."""
+    return jax.jit(jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q)))
+
+
+# --------------------------------------------------------------------------- statics vs MuJoCo
+
+
+def sample_poses(model, rng: np.random.Generator, n: int):
+    """n random TCP poses in the box that the IK reaches from home, with their tilt angles."""
+    pos = rng.uniform(BOX_LOW, BOX_HIGH, (3 * n, 3))
+    ab = rng.uniform(-TILT, TILT, (3 * n, 2))
+    quat = np.stack([down_quat(a, b) for a, b in ab])
+    ik = jax.jit(jax.vmap(lambda p, q: robot.ik(model.arm, model.home_q, p, q)))
+    ok = np.asarray(ik(jnp.asarray(pos), jnp.asarray(quat)).ok)
+    keep = np.flatnonzero(ok)[:n]
+    assert len(keep) == n, f"only {ok.sum()} of {3 * n} sampled poses are reachable"
+    return pos[keep], ab[keep]
+
+
+def command_paths(model, pos, ab):
+    """Per pose: the straight path from the home TCP pose, in commands of at most MAX_COMMAND metres
+    (tilt angles interpolated alike). Returns pos (n, k, 3), quat (n, k, 4), count (n,)."""
+    p_home = np.asarray(robot.tcp_pose(model.arm, model.home_q)[0])
+    counts = np.maximum(1, np.ceil(np.linalg.norm(pos - p_home, axis=1) / MAX_COMMAND - 1e-9)).astype(int)
+    k_max = counts.max()
+    cmd_pos = np.zeros((len(pos), k_max, 3))
+    cmd_quat = np.zeros((len(pos), k_max, 4))
+    for i, (p, (a, b), n) in enumerate(zip(pos, ab, counts, strict=True)):
+        for k in range(k_max):
+            s = min(k + 1, n) / n
+            cmd_pos[i, k] = p_home + s * (p - p_home)
+            cmd_quat[i, k] = down_quat(s * a, s * b)
+    steps = np.linalg.norm(np.diff(np.concatenate([np.broadcast_to(p_home, (len(pos), 1, 3)), cmd_pos], 1), axis=1),
+                           axis=-1)
+    assert steps.max() <= MAX_COMMAND + 1e-12
+    return cmd_pos, cmd_quat, counts
+
+
+@pytest.fixture(scope="module")
+def statics(model, move_batch):
+    """N_POSES random poses reached by a few control steps, in JAX (batched) and in MuJoCo (strict settle)."""
+    rng = np.random.default_rng(2024)
+    pos, ab = sample_poses(model, rng, N_POSES)
+    cmd_pos, cmd_quat, counts = command_paths(model, pos, ab)
+
+    states = batch(sim.init(model), N_POSES)
+    ref = sim.MujocoBackend(model, settle_tol=MJ_SETTLE_TOL)
+    mj = [ref.init() for _ in range(N_POSES)]
+    jax_rejected, mj_log = [], []
+    for k in range(cmd_pos.shape[1]):
+        active = counts > k
+        new = move_batch(states, jnp.asarray(cmd_pos[:, k]), jnp.asarray(cmd_quat[:, k]))
+        jax_rejected += [(int(i), k, sim.REASONS[int(new.reason[i])]) for i in np.flatnonzero(active & np.asarray(new.rejected))]
+        states = select(jnp.asarray(active), new, states)
+        idx = np.flatnonzero(active)
+        out = ref.move_tcp_batch([mj[i] for i in idx], cmd_pos[idx, k], cmd_quat[idx, k])
+        for i, st in zip(idx, out, strict=True):
+            mj[i] = st
+            mj_log.append((int(i), k, st.rejected, st.settled, st.warnings, st.steps))
+    return {"states": states, "mj": mj, "ref": ref, "pos": pos, "ab": ab, "counts": counts,
+            "jax_rejected": jax_rejected, "mj_log": mj_log}
+
+
+def test_statics_match_mujoco(model, statics):
+    """Issue requirement: feature points of JAX and MuJoCo within 1 mm at >= 20 random reachable poses."""
+    assert statics["counts"].max() >= 5  # paths of several control steps
+    assert statics["jax_rejected"] == []
+    bad = [e for e in statics["mj_log"] if e[2] or not e[3] or e[4]]
+    assert bad == [], f"MuJoCo (env, command, rejected, settled, warnings, steps): {bad}"
+    states, ref = statics["states"], statics["ref"]
+    assert not np.any(np.asarray(states.rejected)) and not np.any(np.asarray(states.diverged))
+    feats = np.asarray(jax.vmap(lambda x: scene.feature_points(model, x))(states.x))
+    diffs = []
+    for i, st in enumerate(statics["mj"]):
+        np.testing.assert_allclose(ref.arm_q(st), np.asarray(states.q[i]), atol=1e-9)  # same joint path
+        diffs.append(np.max(np.linalg.norm(ref.features(st) - feats[i], axis=-1)))
+    diffs = np.asarray(diffs)
+    # The TCP reached the sampled poses (IK tolerance 1 cm), and the bar really deformed.
+    assert np.max(np.linalg.norm(np.asarray(states.tcp_pos) - statics["pos"], axis=-1)) < 0.01
+    rest = np.asarray(scene.feature_points(model, model.flex.x0))
+    assert np.max(np.linalg.norm(feats - rest, axis=-1)) > 0.1
+    assert diffs.max() <= FEATURE_TOL, f"feature distance JAX vs MuJoCo per pose (m): {np.round(diffs, 7)}"
+
+
+def test_jax_equilibria_in_mujoco_forces(model, statics):
+    """The JAX settled states, set into MuJoCo at zero velocity: net force on every free vertex < 1e-6 N."""
+    m = model.mj_model
+    d = mujoco.MjData(m)
+    dofs = mujoco_backend.vertex_dofs(model)
+    free = dofs[dofs[:, 0] >= 0].reshape(-1)
+    states = statics["states"]
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for i in range(N_POSES):
+        x, q = np.asarray(states.x[i]), np.asarray(states.q[i])
+        d.qpos[:], d.qvel[:] = mujoco_backend.to_mujoco(model, x, np.zeros_like(x), q)
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(mujoco_backend.vertex_positions(model, d), x, atol=1e-9)  # held layer too
+        net = (d.qfrc_passive - d.qfrc_bias)[free]
+        worst = max(worst, float(np.max(np.abs(net))))
+        # The criterion is sharp: moving the free vertices by 1 micrometre gives net forces far above it.
+        d.qpos[free] += rng.normal(0.0, 1e-6, len(free))
+        mujoco.mj_forward(m, d)
+        assert np.max(np.abs((d.qfrc_passive - d.qfrc_bias)[free])) > 1e-3
+        assert float(states.residual[i]) < 1e-6
+    assert worst < 1e-6, worst
+
+
+# --------------------------------------------------------------------------- batching
+
+
+def test_vmap_1024_environments(model, move, move_batch):
+    n = 1024
+    rng = np.random.default_rng(7)
+    s0 = sim.init(model)
+    pos = np.asarray(s0.tcp_pos) + rng.uniform(-0.02, 0.02, (n, 3))
+    quat = np.stack([down_quat(a, b) for a, b in rng.uniform(-0.1, 0.1, (n, 2))])
+    out = move_batch(batch(s0, n), jnp.asarray(pos), jnp.asarray(quat))
+    nvert = model.flex.x0.shape[0]
+    assert out.x.shape == (n, nvert, 3) and out.v.shape == (n, nvert, 3) and out.q.shape == (n, 7)
+    assert out.tcp_pos.shape == (n, 3) and out.tcp_quat.shape == (n, 4)
+    assert out.rejected.shape == out.reason.shape == out.residual.shape == (n,)
+    for leaf in jax.tree.leaves(out):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    assert np.asarray(out.rejected).sum() <= n // 100, np.unique(np.asarray(out.reason), return_counts=True)
+    assert not np.any(np.asarray(out.diverged))
+    ok = ~np.asarray(out.rejected)
+    assert np.max(np.asarray(out.residual)[ok]) < 1e-6
+    assert np.max(np.linalg.norm(np.asarray(out.tcp_pos)[ok] - pos[ok], axis=-1)) < 0.01
+    feats = jax.vmap(lambda x: scene.feature_points(model, x))(out.x)
+    assert feats.shape == (n, 4, 3)
+    # Batched and single-environment control steps agree.
+    for i in (0, 517, n - 1):
+        single = move(s0, jnp.asarray(pos[i]), jnp.asarray(quat[i]))
+        np.testing.assert_allclose(np.asarray(out.x[i]), np.asarray(single.x), atol=1e-9)
+        np.testing.assert_allclose(np.asarray(out.q[i]), np.asarray(single.q), atol=1e-9)
+
+
+# --------------------------------------------------------------------------- rejection and bad input
+
+
+def assert_unchanged(before, after):
+    for name in ("x", "q", "tcp_pos", "tcp_quat", "residual"):
+        np.testing.assert_array_equal(np.asarray(getattr(after, name)), np.asarray(getattr(before, name)), name)
+    np.testing.assert_array_equal(np.asarray(after.v), 0.0)
+
+
+def test_rejected_commands_keep_the_state(model, move):
+    s0 = sim.init(model)
+    start = move(s0, jnp.asarray(np.asarray(s0.tcp_pos) + [0.0, 0.03, -0.02]), jnp.asarray(down_quat(0.1)))
+    assert not bool(start.rejected)
+
+    far = move(start, jnp.array([2.0, 0.0, 0.5]), jnp.asarray(down_quat()))
+    assert bool(far.rejected) and not bool(far.diverged)
+    assert sim.REASONS[int(far.reason)] == "position error"
+    assert_unchanged(start, far)
+
+    nan = move(start, jnp.array([np.nan, 0.0, 0.4]), jnp.asarray(down_quat()))
+    assert bool(nan.rejected) and sim.REASONS[int(nan.reason)] == "non-finite"
+    for leaf in jax.tree.leaves(nan):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    assert_unchanged(start, nan)
+
+    # The applied command after a rejected one behaves as if the rejected one had not been sent.
+    target = jnp.asarray(np.asarray(s0.tcp_pos) + [0.02, 0.0, -0.03])
+    a = move(nan, target, jnp.asarray(down_quat()))
+    b = move(start, target, jnp.asarray(down_quat()))
+    assert not bool(a.rejected)
+    np.testing.assert_array_equal(np.asarray(a.x), np.asarray(b.x))
+
+
+def test_mujoco_backend_rejects(model):
+    ref = sim.MujocoBackend(model)
+    st = ref.init()
+    out = ref.move_tcp(st, [2.0, 0.0, 0.5], down_quat())
+    assert out.rejected and sim.REASONS[out.reason] == "position error"
+    np.testing.assert_array_equal(out.qpos, st.qpos)
+    with pytest.raises(ValueError, match="NaN"):
+        ref.move_tcp(st, [np.nan, 0.0, 0.4], down_quat())
+    with pytest.raises(ValueError):
+        ref.move_tcp(st, [0.5, 0.0, 0.4], [1.0, 0.0, 0.0])
+
+
+def test_bad_input():
+    with pytest.raises(FileNotFoundError):
+        sim.load(scene_path="/nonexistent.xml")
+    with pytest.raises(ValueError, match="length"):
+        sim.load(length=-1)
+    good_pos, good_quat = [0.5, 0.0, 0.4], [0.0, 1.0, 0.0, 0.0]
+    pos, quat = sim.check_command(good_pos, good_quat)
+    assert pos.shape == (3,) and quat.shape == (4,) and pos.dtype == np.float64
+    with pytest.raises(ValueError):
+        sim.check_command([np.nan, 0.0, 0.4], good_quat)
+    with pytest.raises(ValueError):
+        sim.check_command(good_pos, [np.nan, 1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="position"):
+        sim.check_command([0.5, 0.0], good_quat)
+    with pytest.raises(ValueError, match="quaternion"):
+        sim.check_command(good_pos, [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError):
+        sim.check_command(np.zeros((2, 3)), np.ones((2, 4)), batch_shape=(3,))
+
+
+# --------------------------------------------------------------------------- variants
+
+
+VARIANTS = [{"length": 0.8}, {"length": 1.2}, {"young": 0.05e6}]
+
+
+@pytest.fixture(scope="module")
+def variants():
+    return [sim.load(**kw) for kw in VARIANTS]
+
+
+def test_variants_rest_geometry(model, variants):
+    fractions = np.array([0.25, 0.5, 0.75, 0.9375])
+    for kw, vm in zip(VARIANTS, variants, strict=True):
+        length = kw.get("length", 1.03)
+        x0 = np.asarray(vm.flex.x0)
+        top = x0[vm.flex.held, 2].mean()
+        clamp = x0[: vm.flex.n_per, 2].mean()
+        np.testing.assert_allclose(top - clamp, length, atol=1e-9)
+        # The top stays where the gripper holds it: 2.4 cm above the home TCP.
+        np.testing.assert_allclose(top - float(robot.tcp_pose(vm.arm, vm.home_q)[0][2]), 0.024, atol=1e-3)
+        feats = np.asarray(scene.feature_points(vm, vm.flex.x0))
+        expected = np.stack([np.full(4, scene.BAR_AXIS_XY[0] + vm.params.width / 2 + 0.007),
+                             np.zeros(4), clamp + fractions * length], axis=-1)
+        # 0.9375 = 15/16 (the paper's 0.9656 m of 1.03 m is 0.93748): 0.1 mm covers the rounding.
+        np.testing.assert_allclose(feats, expected, atol=1e-4, err_msg=str(kw))
+        assert vm.mj_model.nflex == 1 and vm.flex.n_layers == vm.params.layers
+    # The material is read back from MuJoCo's compiled stiffness: linear in Young's modulus.
+    soft = variants[2]
+    np.testing.assert_allclose(np.asarray(soft.flex.stiffness), np.asarray(model.flex.stiffness) * 0.05e6 / 2.5e6,
+                               rtol=1e-9, atol=1e-9 * np.abs(np.asarray(model.flex.stiffness)).max())
+
+
+def test_variants_settle_after_sideways_move(variants):
+    diffs = {}
+    for kw, vm in zip(VARIANTS, variants, strict=True):
+        s0 = sim.init(vm)
+        target = np.asarray(s0.tcp_pos) + [0.0, 0.03, 0.0]
+        out = jax.jit(lambda s, p, q, vm=vm: sim.move_tcp(vm, s, p, q))(s0, jnp.asarray(target), jnp.asarray(down_quat()))
+        assert not bool(out.rejected), (kw, sim.REASONS[int(out.reason)])
+        for leaf in jax.tree.leaves(out):
+            assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+        assert float(out.residual) < 1e-6, kw
+        x = np.asarray(out.x)
+        assert np.max(np.abs(x - np.asarray(vm.flex.x0))) > 0.005, kw  # it sagged and bent
+        ref = sim.MujocoBackend(vm, settle_tol=MJ_SETTLE_TOL)
+        st = ref.move_tcp(ref.init(), target, down_quat())
+        assert not st.rejected and st.settled and st.warnings == 0, (kw, st.steps)
+        diffs[str(kw)] = float(np.max(np.linalg.norm(ref.features(st) - np.asarray(sim.features(vm, out)), axis=-1)))
+    assert all(v <= FEATURE_TOL for v in diffs.values()), diffs
