@@ -1,0 +1,296 @@
+"""Goal-shape datasets: generated with our simulator, stored as versioned ``.npz`` files, or given by users.
+
+A goal is the 4 feature points of a settled bar, with the gripper orientation zeta it was made with, the
+TCP pose and the TCP path that made it. Generation (default procedure ``paths``): for each zeta, start where
+an episode starts (home, gripper oriented to zeta, settled), move the TCP through random waypoints in the
+goal box to a random target, in control steps of at most 4.5 cm per axis (the paper's action limit),
+settle, record. Every goal is thus reachable from an episode's start by the recorded path. The paper's
+procedure (``sequential``: one chain of random targets per zeta, no reset between samples) is an option.
+
+Sets: ``seen`` (small goal boxes, the training set), ``unseen`` (medium), ``large`` (the pose box), 8 zetas x
+125 goals each; ``seen_flat``, ``unseen_flat``, ``large_flat``: the zeta = 0 sets of the AC3 / AC6 protocol
+(1000 goals each). ``python -m mjx_dlo.goals generate`` makes them; :func:`load_or_generate` makes a set on
+first use into the cache folder (``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_dlo import boxes, sim
+from mjx_dlo.scene import SceneModel
+
+FORMAT_VERSION = 1
+#: Largest TCP move per control step and axis, m (the paper's action scale, 0.003 * 15).
+ACTION_SCALE = 0.045
+
+SETS = {
+    # name: (goal box size, orientations)
+    "seen": ("small", "zeta"),
+    "unseen": ("medium", "zeta"),
+    "large": ("large", "zeta"),
+    "seen_flat": ("small", "flat"),
+    "unseen_flat": ("medium", "flat"),
+    "large_flat": ("large", "flat"),
+}
+
+
+@struct.dataclass
+class GoalSet:
+    """N goal shapes (a pytree of arrays; index it with ``jax.tree.map(lambda a: a[i], goals)``).
+
+    Attributes:
+      points: (N, 4, 3) feature points, m.
+      zeta: (N, 2) gripper orientation (rotations about the TCP x and y axes), rad.
+      tcp_pos: (N, 3) TCP position that made the goal, m (NaN when unknown, e.g. user goals).
+      tcp_quat: (N, 4) TCP orientation, wxyz (NaN when unknown).
+      path: (N, L, 3) commanded TCP positions of the control steps from the episode start (NaN if unknown);
+        steps past ``path_len`` repeat the last one.
+      path_len: (N,) int32 number of control steps of the path.
+    """
+
+    points: jax.Array
+    zeta: jax.Array
+    tcp_pos: jax.Array
+    tcp_quat: jax.Array
+    path: jax.Array
+    path_len: jax.Array
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+def goal_set(points, zeta=None, tcp_pos=None, tcp_quat=None, path=None, path_len=None) -> GoalSet:
+    """A :class:`GoalSet` from user data: ``points`` (N, 4, 3) m, ``zeta`` (N, 2) rad (default 0).
+
+    Raises ValueError on wrong shapes or non-finite points.
+    """
+    points = np.asarray(points, np.float64)
+    if points.ndim != 3 or points.shape[1:] != (4, 3):
+        raise ValueError(f"goal points must have shape (N, 4, 3), got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise ValueError("goal points contain NaN or inf")
+    n = points.shape[0]
+    zeta = np.zeros((n, 2)) if zeta is None else np.asarray(zeta, np.float64)
+    if zeta.shape != (n, 2):
+        raise ValueError(f"zeta must have shape ({n}, 2), got {zeta.shape}")
+    nan = lambda *s: np.full(s, np.nan)  # noqa: E731
+    tcp_pos = nan(n, 3) if tcp_pos is None else np.asarray(tcp_pos, np.float64)
+    tcp_quat = nan(n, 4) if tcp_quat is None else np.asarray(tcp_quat, np.float64)
+    path = nan(n, 1, 3) if path is None else np.asarray(path, np.float64)
+    path_len = np.zeros(n, np.int32) if path_len is None else np.asarray(path_len, np.int32)
+    return GoalSet(*(jnp.asarray(a) for a in (points, zeta, tcp_pos, tcp_quat, path, path_len)))
+
+
+# --------------------------------------------------------------------------- files
+
+
+def save(path: str | Path, goals: GoalSet, model: SceneModel, meta: dict) -> Path:
+    """Write a goal set as ``.npz`` (no pickle) with the format version, scene hash and parameters."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    arrays = {f.name: np.asarray(getattr(goals, f.name)) for f in dataclasses.fields(GoalSet)}
+    np.savez(tmp, format_version=FORMAT_VERSION, scene_hash=model.scene_hash,
+             meta=json.dumps(meta, sort_keys=True), **arrays)
+    os.replace(tmp, path)  # atomic: an interrupted write never leaves a half file under the real name
+    return path
+
+
+def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
+    """Read a goal set file; with ``model``, check it was made on that scene.
+
+    Raises FileNotFoundError, or ValueError for a corrupt file, another format version or another scene.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"goal set file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as err:  # zipfile / numpy errors on a corrupt file
+        raise ValueError(f"cannot read goal set {path}: corrupt or not an .npz file ({err})") from err
+    need = {"format_version", "scene_hash", *(f.name for f in dataclasses.fields(GoalSet))}
+    if missing := need - set(data):
+        raise ValueError(f"goal set {path} is missing {sorted(missing)}: not a mjx_dlo goal file")
+    if int(data["format_version"]) != FORMAT_VERSION:
+        raise ValueError(f"goal set {path} has format version {int(data['format_version'])}, "
+                         f"this mjx_dlo reads version {FORMAT_VERSION}: regenerate it")
+    if model is not None and str(data["scene_hash"]) != model.scene_hash:
+        raise ValueError(f"goal set {path} was made on another scene (hash {str(data['scene_hash'])[:12]}, "
+                         f"this scene {model.scene_hash[:12]}): regenerate it for this scene")
+    return goal_set(data["points"], data["zeta"], data["tcp_pos"], data["tcp_quat"], data["path"],
+                    data["path_len"])
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("MJX_DLO_CACHE", Path.home() / ".cache" / "mjx_dlo"))
+
+
+def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str,
+             folder: str | Path | None = None) -> Path:
+    folder = Path(folder) if folder is not None else cache_dir() / "goals"
+    return folder / f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}-v{FORMAT_VERSION}.npz"
+
+
+# --------------------------------------------------------------------------- generation
+
+
+def start_state(model: SceneModel, zeta: jax.Array) -> sim.SimState:
+    """Where an episode starts: the arm at home with the gripper turned to ``zeta`` (2,) rad, settled."""
+    s = sim.init(model)
+    return sim.move_tcp(model, s, s.tcp_pos, boxes.tcp_quat(zeta))
+
+
+def _straight_steps(start: np.ndarray, waypoints: np.ndarray) -> list[np.ndarray]:
+    """Control-step targets (each axis moves at most ACTION_SCALE) through the waypoints (k, 3)."""
+    out, pos = [], np.asarray(start, float)
+    for w in waypoints:
+        n = max(1, int(np.ceil(np.max(np.abs(w - pos)) / ACTION_SCALE - 1e-9)))
+        out += [pos + (w - pos) * (i + 1) / n for i in range(n)]
+        pos = w
+    return out
+
+
+def _paths(rng: np.random.Generator, start: np.ndarray, box: np.ndarray, n: int, waypoints: int):
+    """n random paths from ``start`` through ``waypoints - 1`` random points to a random target in box."""
+    paths = [_straight_steps(start, rng.uniform(box[0], box[1], (waypoints, 3))) for _ in range(n)]
+    length = max(len(p) for p in paths)
+    arr = np.stack([np.concatenate([p, np.repeat(p[-1:], length - len(p), 0)]) for p in paths])
+    return arr, np.array([len(p) for p in paths], np.int32)
+
+
+def _run_paths(model: SceneModel, start: sim.SimState, quat: jax.Array, path: np.ndarray, chunk: int):
+    """Follow each path (n, L, 3) from ``start`` with control steps; returns the final states (batched)."""
+    run = _run_paths_fn(model)
+    outs = []
+    for i in range(0, len(path), chunk):
+        part = jnp.asarray(path[i:i + chunk])
+        outs.append(run(start, quat, part))
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
+
+
+_RUNNERS: dict = {}
+
+
+def _run_paths_fn(model: SceneModel):
+    key = id(model)
+    if key not in _RUNNERS:
+        def one(start, quat, path):
+            def body(s, target):
+                s = sim.move_tcp(model, s, target, quat)
+                return s, s.rejected
+            s, rejected = jax.lax.scan(body, start, path)
+            return s, jnp.any(rejected)
+
+        _RUNNERS[key] = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+    return _RUNNERS[key]
+
+
+def generate(
+    model: SceneModel,
+    name: str,
+    *,
+    n_per_zeta: int = 125,
+    seed: int = 0,
+    procedure: str = "paths",
+    waypoints: int = 3,
+    chunk: int = 128,
+    progress: bool = True,
+) -> GoalSet:
+    """Generate goal set ``name`` (see :data:`SETS`). Deterministic from ``seed``.
+
+    Args:
+      n_per_zeta: goals per orientation (the flat sets use 8 x n_per_zeta goals at zeta = 0).
+      procedure: ``paths`` (each goal by its own path from the episode start) or ``sequential`` (the paper's:
+        one chain of random targets per orientation, without reset; each goal's path is then unknown).
+      waypoints: points per random path (the last is the target).
+      chunk: goals simulated at once (vmap).
+    """
+    if name not in SETS:
+        raise ValueError(f"unknown goal set {name!r}; choose from {sorted(SETS)}")
+    if procedure not in ("paths", "sequential"):
+        raise ValueError(f"unknown procedure {procedure!r}; choose 'paths' or 'sequential'")
+    from tqdm import tqdm
+
+    size, kind = SETS[name]
+    zetas = boxes.ZETAS if kind == "zeta" else np.zeros((1, 2))
+    per = n_per_zeta if kind == "zeta" else 8 * n_per_zeta
+    rng = np.random.default_rng([seed, list(SETS).index(name)])
+    parts = []
+    bar = tqdm(total=per * len(zetas), desc=f"goals {name}", unit="goal", disable=not progress)
+    for zeta in zetas:
+        start = jax.jit(lambda z: start_state(model, z))(jnp.asarray(zeta))
+        quat = boxes.tcp_quat(jnp.asarray(zeta))
+        box = boxes.goal_box(zeta, size)
+        if procedure == "paths":
+            path, plen = _paths(rng, np.asarray(start.tcp_pos), box, per, waypoints)
+            states, _ = _run_paths(model, start, quat, path, chunk)
+            bar.update(per)
+        else:
+            targets = rng.uniform(box[0], box[1], (per, 3))
+            states, s = [], start
+            for t in targets:  # the paper's chain: each target from where the last one ended
+                steps = np.stack(_straight_steps(np.asarray(s.tcp_pos), t[None]))
+                s, _ = _run_paths_fn(model)(s, quat, jnp.asarray(steps)[None])
+                s = jax.tree.map(lambda a: a[0], s)
+                states.append(s)
+                bar.update(1)
+            states = jax.tree.map(lambda *a: jnp.stack(a), *states)
+            path, plen = np.full((per, 1, 3), np.nan), np.zeros(per, np.int32)
+        pts = jax.vmap(lambda s: sim.features(model, s))(states)
+        parts.append(goal_set(pts, np.broadcast_to(zeta, (per, 2)), states.tcp_pos, states.tcp_quat, path, plen))
+    bar.close()
+    length = max(p.path.shape[1] for p in parts)
+    pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:, -1:], length - a.shape[1], 1)], 1)  # noqa: E731
+    parts = [p.replace(path=pad(p.path)) for p in parts]
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+
+
+def load_or_generate(
+    model: SceneModel, name: str, *, seed: int = 0, n_per_zeta: int = 125, procedure: str = "paths",
+    folder: str | Path | None = None, progress: bool = True,
+) -> GoalSet:
+    """Goal set ``name`` from the cache folder, generated (and saved) on first use."""
+    path = set_path(name, model, seed, n_per_zeta, procedure, folder)
+    if path.is_file():
+        return load(path, model)
+    t0 = time.perf_counter()
+    goals = generate(model, name, n_per_zeta=n_per_zeta, seed=seed, procedure=procedure, progress=progress)
+    meta = {"name": name, "seed": seed, "n_per_zeta": n_per_zeta, "procedure": procedure,
+            "params": dataclasses.asdict(model.params), "seconds": time.perf_counter() - t0}
+    save(path, goals, model, meta)
+    return goals
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.goals", description="Generate goal-shape sets.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate", help="generate goal sets into the cache folder (or --out)")
+    g.add_argument("sets", nargs="*", default=list(SETS), help=f"sets to make (default all: {list(SETS)})")
+    g.add_argument("--n-per-zeta", type=int, default=125)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--procedure", choices=["paths", "sequential"], default="paths")
+    g.add_argument("--out", help="folder for the files (default: $MJX_DLO_CACHE/goals)")
+    args = ap.parse_args(argv)
+    model = sim.load()
+    for name in args.sets:
+        t0 = time.perf_counter()
+        goals = load_or_generate(model, name, seed=args.seed, n_per_zeta=args.n_per_zeta,
+                                 procedure=args.procedure, folder=args.out)
+        where = set_path(name, model, args.seed, args.n_per_zeta, args.procedure, args.out)
+        print(f"{name}: {len(goals)} goals in {time.perf_counter() - t0:.0f} s -> {where}")
+
+
+if __name__ == "__main__":
+    main()
