@@ -227,7 +227,7 @@ def make(
     if mode == "orientation":
         starts = jax.vmap(lambda _: sim.init(model))(jnp.arange(len(uniq)))
     else:
-        starts = jax.jit(jax.vmap(lambda z: goals_lib.start_state(model, z)))(jnp.asarray(uniq))
+        starts = goals_lib.start_states(model, uniq)
         if bool(jnp.any(starts.rejected)):
             raise ValueError(f"the arm cannot turn the gripper to zeta = {uniq[np.asarray(starts.rejected)]}")
     return Env(

@@ -326,8 +326,8 @@ def newton_step(
     """One (Levenberg-Marquardt damped) Newton iteration toward static equilibrium.
 
     Solves (H + shift I) dx = f_free with the exact Hessian H of :func:`energy` (block-tridiagonal
-    Cholesky), caps the step at :data:`MAX_STEP`, and takes it (or 3 or 9 times it, whichever is lowest)
-    if it lowers the energy (Armijo), else stays put. With ``shift = 0`` this is Newton's method
+    Cholesky), caps the step at :data:`MAX_STEP`, and takes it (with a shift: or 3 or 9 times it, whichever
+    is lowest) if it lowers the energy (Armijo), else stays put. With ``shift = 0`` this is Newton's method
     (quadratic convergence). Past a buckling point the exact Hessian is indefinite and its factorisation fails; after a failed or rejected step the caller
     retries with a larger shift (:func:`next_shift`), which shortens the step and steers it along the
     buckling mode.
@@ -347,10 +347,12 @@ def newton_step(
     slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
     dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
     e0 = energy(fm, x)
-    # Step lengths 1, 3, 9 (within MAX_STEP): the longer ones only win while a shifted step walks along
-    # a buckling mode (where the energy keeps falling), which they speed up; near a minimum alpha = 1 does.
+    # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
+    # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
+    # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
+    # round-off, and picking a longer one would undo the convergence.
     alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-    alphas = jnp.maximum(alphas, 1.0)
+    alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
     trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(alphas)
     ok = trial <= e0 - 1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
     best = jnp.argmin(jnp.where(ok, trial, jnp.inf))

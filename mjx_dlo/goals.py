@@ -170,13 +170,21 @@ def _paths(rng: np.random.Generator, start: np.ndarray, box: np.ndarray, n: int,
     return arr, np.array([len(p) for p in paths], np.int32)
 
 
-def _run_paths(model: SceneModel, start: sim.SimState, quat: jax.Array, path: np.ndarray, chunk: int):
-    """Follow each path (n, L, 3) from ``start`` with control steps; returns the final states (batched)."""
+def _run_paths(model: SceneModel, starts: sim.SimState, quats: jax.Array, path: np.ndarray, chunk: int,
+               bar=None):
+    """Follow each path (n, L, 3) from its start state (batched, n) with control steps, ``chunk`` at a time
+    (the last chunk padded, so that one compiled program serves all); returns the final states."""
     run = _run_paths_fn(model)
+    n = len(path)
+    chunk = min(chunk, n)
     outs = []
-    for i in range(0, len(path), chunk):
-        part = jnp.asarray(path[i:i + chunk])
-        outs.append(run(start, quat, part))
+    for i in range(0, n, chunk):
+        idx = np.minimum(np.arange(i, i + chunk), n - 1)
+        part = jax.tree.map(lambda a: a[idx], (starts, quats))
+        s, _ = run(part[0], part[1], jnp.asarray(path[idx]))
+        outs.append(jax.tree.map(lambda a: a[: min(chunk, n - i)], s))
+        if bar is not None:
+            bar.update(min(chunk, n - i))
     return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
 
 
@@ -184,7 +192,8 @@ _RUNNERS: dict = {}
 
 
 def _run_paths_fn(model: SceneModel):
-    key = id(model)
+    """jit(vmap) of following one path of control steps (cached per model)."""
+    key = ("paths", id(model))
     if key not in _RUNNERS:
         def one(start, quat, path):
             def body(s, target):
@@ -193,8 +202,16 @@ def _run_paths_fn(model: SceneModel):
             s, rejected = jax.lax.scan(body, start, path)
             return s, jnp.any(rejected)
 
-        _RUNNERS[key] = jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+        _RUNNERS[key] = jax.jit(jax.vmap(one))
     return _RUNNERS[key]
+
+
+def start_states(model: SceneModel, zetas: np.ndarray) -> sim.SimState:
+    """:func:`start_state` for several orientations (n, 2) at once (batched SimState)."""
+    key = ("starts", id(model))
+    if key not in _RUNNERS:
+        _RUNNERS[key] = jax.jit(jax.vmap(lambda z: start_state(model, z)))
+    return _RUNNERS[key](jnp.asarray(zetas, jnp.float64))
 
 
 def generate(
@@ -227,34 +244,33 @@ def generate(
     zetas = boxes.ZETAS if kind == "zeta" else np.zeros((1, 2))
     per = n_per_zeta if kind == "zeta" else 8 * n_per_zeta
     rng = np.random.default_rng([seed, list(SETS).index(name)])
-    parts = []
+    starts = start_states(model, zetas)
+    quats = jax.vmap(boxes.tcp_quat)(jnp.asarray(zetas, jnp.float64))
+    zeta_of = np.repeat(np.arange(len(zetas)), per)
     bar = tqdm(total=per * len(zetas), desc=f"goals {name}", unit="goal", disable=not progress)
-    for zeta in zetas:
-        start = jax.jit(lambda z: start_state(model, z))(jnp.asarray(zeta))
-        quat = boxes.tcp_quat(jnp.asarray(zeta))
-        box = boxes.goal_box(zeta, size)
-        if procedure == "paths":
-            path, plen = _paths(rng, np.asarray(start.tcp_pos), box, per, waypoints)
-            states, _ = _run_paths(model, start, quat, path, chunk)
-            bar.update(per)
-        else:
-            targets = rng.uniform(box[0], box[1], (per, 3))
-            states, s = [], start
-            for t in targets:  # the paper's chain: each target from where the last one ended
-                steps = np.stack(_straight_steps(np.asarray(s.tcp_pos), t[None]))
-                s, _ = _run_paths_fn(model)(s, quat, jnp.asarray(steps)[None])
-                s = jax.tree.map(lambda a: a[0], s)
-                states.append(s)
+    if procedure == "paths":
+        paths, lens = zip(*[_paths(rng, np.asarray(starts.tcp_pos[k]), boxes.goal_box(z, size), per, waypoints)
+                            for k, z in enumerate(zetas)], strict=True)
+        length = max(p.shape[1] for p in paths)
+        path = np.concatenate([np.concatenate([p, np.repeat(p[:, -1:], length - p.shape[1], 1)], 1) for p in paths])
+        plen = np.concatenate(lens)
+        pick = jax.tree.map(lambda a: a[zeta_of], (starts, quats))
+        states = _run_paths(model, pick[0], pick[1], path, chunk, bar)
+    else:
+        finals = []
+        for k, z in enumerate(zetas):
+            s = jax.tree.map(lambda a: a[k : k + 1], starts)  # noqa: B023
+            box = boxes.goal_box(z, size)
+            for t in rng.uniform(box[0], box[1], (per, 3)):  # the paper's chain: each from where the last ended
+                steps = np.stack(_straight_steps(np.asarray(s.tcp_pos[0]), t[None]))
+                s, _ = _run_paths_fn(model)(s, quats[k : k + 1], jnp.asarray(steps)[None])
+                finals.append(s)
                 bar.update(1)
-            states = jax.tree.map(lambda *a: jnp.stack(a), *states)
-            path, plen = np.full((per, 1, 3), np.nan), np.zeros(per, np.int32)
-        pts = jax.vmap(lambda s: sim.features(model, s))(states)
-        parts.append(goal_set(pts, np.broadcast_to(zeta, (per, 2)), states.tcp_pos, states.tcp_quat, path, plen))
+        states = jax.tree.map(lambda *a: jnp.concatenate(a), *finals)
+        path, plen = np.full((len(zeta_of), 1, 3), np.nan), np.zeros(len(zeta_of), np.int32)
     bar.close()
-    length = max(p.path.shape[1] for p in parts)
-    pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:, -1:], length - a.shape[1], 1)], 1)  # noqa: E731
-    parts = [p.replace(path=pad(p.path)) for p in parts]
-    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+    pts = jax.vmap(lambda s: sim.features(model, s))(states)
+    return goal_set(pts, zetas[zeta_of], states.tcp_pos, states.tcp_quat, path, plen)
 
 
 def load_or_generate(

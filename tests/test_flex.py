@@ -366,4 +366,4 @@ def test_trajectory_with_moving_gripper_matches_mujoco(model):
     # Issue requirement: within 1 mm. The only modelling difference is the held layer's velocity during a
     # step (JAX: the chord (x_{k+1} - x_k) / h; MuJoCo: the hand's velocity J(q_k) qdot at the start of the
     # step), a few micrometres here; 0.1 mm still leaves a wide margin.
-    assert err <= 1e-4, f"max vertex distance JAX vs MuJoCo over the trajectory: {err:.3e} m (limit 1 mm)"
+    assert err <= 1e-4, f"max vertex distance JAX vs MuJoCo over the trajectory: {err:.3e} m (asserted 0.1 mm)"

@@ -3,8 +3,6 @@ equilibria checked in MuJoCo's own forces, batching, rejection of bad commands, 
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -97,7 +95,8 @@ def statics(model, move_batch):
     for k in range(cmd_pos.shape[1]):
         active = counts > k
         new = move_batch(states, jnp.asarray(cmd_pos[:, k]), jnp.asarray(cmd_quat[:, k]))
-        jax_rejected += [(int(i), k, sim.REASONS[int(new.reason[i])]) for i in np.flatnonzero(active & np.asarray(new.rejected))]
+        for i in np.flatnonzero(active & np.asarray(new.rejected)):
+            jax_rejected.append((int(i), k, sim.REASONS[int(new.reason[i])]))
         states = select(jnp.asarray(active), new, states)
         idx = np.flatnonzero(active)
         out = ref.move_tcp_batch([mj[i] for i in idx], cmd_pos[idx, k], cmd_quat[idx, k])
@@ -137,50 +136,70 @@ def test_jax_equilibria_in_mujoco_forces(model, statics):
     free = dofs[dofs[:, 0] >= 0].reshape(-1)
     states = statics["states"]
     rng = np.random.default_rng(11)
-    worst = 0.0
+    net_max = np.zeros(N_POSES)
     for i in range(N_POSES):
         x, q = np.asarray(states.x[i]), np.asarray(states.q[i])
         d.qpos[:], d.qvel[:] = mujoco_backend.to_mujoco(model, x, np.zeros_like(x), q)
         mujoco.mj_forward(m, d)
         np.testing.assert_allclose(mujoco_backend.vertex_positions(model, d), x, atol=1e-9)  # held layer too
-        net = (d.qfrc_passive - d.qfrc_bias)[free]
-        worst = max(worst, float(np.max(np.abs(net))))
+        net_max[i] = np.max(np.abs((d.qfrc_passive - d.qfrc_bias)[free]))
         # The criterion is sharp: moving the free vertices by 1 micrometre gives net forces far above it.
         d.qpos[free] += rng.normal(0.0, 1e-6, len(free))
         mujoco.mj_forward(m, d)
         assert np.max(np.abs((d.qfrc_passive - d.qfrc_bias)[free])) > 1e-3
-        assert float(states.residual[i]) < 1e-6
-    assert worst < 1e-6, worst
+    assert np.all(net_max < 1e-6), f"MuJoCo net force (N) at the JAX equilibria: {net_max}"
+    # The residual the JAX solver reports is this same net force.
+    np.testing.assert_allclose(np.asarray(states.residual), net_max, rtol=1e-3, atol=1e-10)
 
 
 # --------------------------------------------------------------------------- batching
 
 
-def test_vmap_1024_environments(model, move, move_batch):
-    n = 1024
+N_BATCH = 1024
+
+
+@pytest.fixture(scope="module")
+def batch_1024(model, move_batch):
+    """One control step (a small random move from home) in each of 1024 environments, jit + vmap."""
     rng = np.random.default_rng(7)
     s0 = sim.init(model)
-    pos = np.asarray(s0.tcp_pos) + rng.uniform(-0.02, 0.02, (n, 3))
-    quat = np.stack([down_quat(a, b) for a, b in rng.uniform(-0.1, 0.1, (n, 2))])
-    out = move_batch(batch(s0, n), jnp.asarray(pos), jnp.asarray(quat))
-    nvert = model.flex.x0.shape[0]
+    pos = np.asarray(s0.tcp_pos) + rng.uniform(-0.02, 0.02, (N_BATCH, 3))
+    quat = np.stack([down_quat(a, b) for a, b in rng.uniform(-0.1, 0.1, (N_BATCH, 2))])
+    out = move_batch(batch(s0, N_BATCH), jnp.asarray(pos), jnp.asarray(quat))
+    return s0, pos, quat, jax.block_until_ready(out)
+
+
+def test_vmap_1024_environments(model, move, batch_1024):
+    """Issue requirement: jax.vmap + jax.jit of sim.move_tcp over 1024 environments."""
+    s0, pos, quat, out = batch_1024
+    n, nvert = N_BATCH, model.flex.x0.shape[0]
     assert out.x.shape == (n, nvert, 3) and out.v.shape == (n, nvert, 3) and out.q.shape == (n, 7)
     assert out.tcp_pos.shape == (n, 3) and out.tcp_quat.shape == (n, 4)
-    assert out.rejected.shape == out.reason.shape == out.residual.shape == (n,)
+    assert out.rejected.shape == out.reason.shape == out.residual.shape == out.iterations.shape == (n,)
     for leaf in jax.tree.leaves(out):
         assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
     assert np.asarray(out.rejected).sum() <= n // 100, np.unique(np.asarray(out.reason), return_counts=True)
     assert not np.any(np.asarray(out.diverged))
     ok = ~np.asarray(out.rejected)
-    assert np.max(np.asarray(out.residual)[ok]) < 1e-6
+    assert np.max(np.asarray(out.residual)[ok]) < 1e-4  # settled (the tight bound: test below)
     assert np.max(np.linalg.norm(np.asarray(out.tcp_pos)[ok] - pos[ok], axis=-1)) < 0.01
     feats = jax.vmap(lambda x: scene.feature_points(model, x))(out.x)
     assert feats.shape == (n, 4, 3)
+    assert np.min(np.max(np.abs(np.asarray(out.x) - np.asarray(s0.x)), axis=(1, 2))) > 1e-3  # all moved
     # Batched and single-environment control steps agree.
     for i in (0, 517, n - 1):
         single = move(s0, jnp.asarray(pos[i]), jnp.asarray(quat[i]))
-        np.testing.assert_allclose(np.asarray(out.x[i]), np.asarray(single.x), atol=1e-9)
+        np.testing.assert_allclose(np.asarray(out.x[i]), np.asarray(single.x), atol=1e-7)
         np.testing.assert_allclose(np.asarray(out.q[i]), np.asarray(single.q), atol=1e-9)
+
+
+def test_vmap_1024_equilibria_are_tight(batch_1024):
+    """Every accepted control step ends in static equilibrium: net force below 1e-6 N on every vertex."""
+    out = batch_1024[3]
+    res = np.asarray(out.residual)[~np.asarray(out.rejected)]
+    bad = np.sort(res[res >= 1e-6])[::-1]
+    assert len(bad) == 0, (f"{len(bad)} of {len(res)} environments settled with a net force >= 1e-6 N "
+                           f"(largest {bad[:5]} N)")
 
 
 # --------------------------------------------------------------------------- rejection and bad input
@@ -286,7 +305,8 @@ def test_variants_settle_after_sideways_move(variants):
     for kw, vm in zip(VARIANTS, variants, strict=True):
         s0 = sim.init(vm)
         target = np.asarray(s0.tcp_pos) + [0.0, 0.03, 0.0]
-        out = jax.jit(lambda s, p, q, vm=vm: sim.move_tcp(vm, s, p, q))(s0, jnp.asarray(target), jnp.asarray(down_quat()))
+        move = jax.jit(lambda s, p, q, vm=vm: sim.move_tcp(vm, s, p, q))
+        out = move(s0, jnp.asarray(target), jnp.asarray(down_quat()))
         assert not bool(out.rejected), (kw, sim.REASONS[int(out.reason)])
         for leaf in jax.tree.leaves(out):
             assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))

@@ -1,0 +1,198 @@
+"""The environments (mjx_dlo.env) and goal sets (mjx_dlo.goals) against the paper's definitions."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_dlo
+from mjx_dlo import env as env_lib
+from mjx_dlo import goals, rewards, sim
+
+
+@pytest.fixture(scope="session")
+def goal_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("goals")
+
+
+@pytest.fixture(scope="session")
+def seen(model, goal_dir):
+    """A small seen set: 7 goals for each of the 8 orientations (56)."""
+    return goals.load_or_generate(model, "seen", n_per_zeta=7, folder=goal_dir, progress=False)
+
+
+@pytest.fixture(scope="session")
+def envs(model, seen, goal_dir):
+    flat = goals.load_or_generate(model, "seen_flat", n_per_zeta=1, folder=goal_dir, progress=False)
+    return {
+        "position": mjx_dlo.make("position", goals=seen, model=model),
+        "orientation": mjx_dlo.make("orientation", goals=seen, model=model),
+        "ac3": mjx_dlo.make("ac3", goals=flat, model=model),
+        "ac6": mjx_dlo.make("ac6", goals=flat, model=model),
+    }
+
+
+def np_dtw(a: np.ndarray, b: np.ndarray) -> float:
+    """Textbook dynamic time warping with Euclidean cost (independent of rewards.dtw)."""
+    m, n = len(a), len(b)
+    d = np.full((m + 1, n + 1), np.inf)
+    d[0, 0] = 0.0
+    for i in range(1, m + 1):
+        for j in range(1, n + 1):
+            d[i, j] = np.linalg.norm(a[i - 1] - b[j - 1]) + min(d[i - 1, j], d[i, j - 1], d[i - 1, j - 1])
+    return float(d[m, n])
+
+
+@pytest.mark.parametrize("mode, obs, act", [("position", 30, 3), ("orientation", 18, 3), ("ac6", 36, 6),
+                                            ("ac3", 30, 3)])
+def test_sizes_and_dtypes(envs, mode, obs, act):
+    env = envs[mode]
+    assert (env.observation_size, env.action_size) == (obs, act)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(1))
+    s = jax.jit(env.step)(s, 0.5 * jnp.ones(act))
+    assert s.obs.shape == (obs,) and s.obs.dtype == jnp.float32 and s.reward.dtype == jnp.float32
+    assert np.all(np.isfinite(np.asarray(s.obs)))
+
+
+@pytest.mark.parametrize("name", rewards.NAMES)
+def test_reward_equals_metric_from_feature_points(model, seen, name):
+    env = mjx_dlo.make("position", goals=seen, model=model, reward=name)
+    s = env.step(env.reset(jax.random.PRNGKey(3)), jnp.array([0.4, -0.6, -0.8]))
+    f = np.asarray(sim.features(model, s.sim))
+    g = np.asarray(s.info["goal"])
+    d = np.linalg.norm(f - g, axis=1)
+    expected = {"max": d.max(), "mean": d.mean(), "sum": d.sum(), "dtw": np_dtw(f, g)}[name]
+    np.testing.assert_allclose(-float(s.reward), expected, rtol=1e-5)
+    assert bool(s.done) == (expected < 0.05)
+
+
+def test_dtw_closed_forms():
+    a = jnp.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    assert float(rewards.dtw(a, a)) == 0.0
+    b = jnp.array([[0.0, 0, 0], [0, 0, 0], [1, 0, 0], [2, 0, 0]])  # a with its first point repeated
+    assert float(rewards.dtw(a, b)) == pytest.approx(0.0)
+    assert float(rewards.dtw(a, a + jnp.array([0, 1.0, 0]))) == pytest.approx(3.0)
+
+
+def test_success_thresholds_and_episode_length(model, seen):
+    g = jax.tree.map(lambda a: a[:1], seen)
+    env5 = mjx_dlo.make("position", goals=g, model=model, episode_length=3)
+    env3 = mjx_dlo.make("position", goals=g, model=model, delta=0.03)
+    assert mjx_dlo.make("orientation", goals=g, model=model).episode_length == 100
+    assert env3.episode_length == 300
+    s5, s3 = env5.reset_to(0), env3.reset_to(0)
+    for k in range(3):
+        assert not bool(s5.truncated)
+        # replay the goal's own path: the error shrinks to zero, crossing both thresholds
+        a = (g.path[0, k] - s5.sim.tcp_pos) / goals.ACTION_SCALE
+        s5, s3 = env5.step(s5, a), env3.step(s3, a)
+        err = float(s5.metrics["max_error"])
+        assert bool(s5.done) == (err < 0.05) and bool(s3.done) == (err < 0.03)
+    assert bool(s5.truncated) and int(s5.steps) == 3
+
+
+def test_replaying_goal_paths_reproduces_goals(envs, seen):
+    """The generator and the environment agree: each goal's recorded TCP path, replayed as actions from the
+    episode's start, reproduces the goal within 1 mm (50 seen goals, every orientation)."""
+    env = envs["position"]
+    n, length = 50, seen.path.shape[1]
+
+    def replay(i):
+        s = env.reset_to(i)
+
+        def body(s, target):
+            return env.step(s, (target - s.sim.tcp_pos) / goals.ACTION_SCALE), None
+
+        s, _ = jax.lax.scan(body, s, seen.path[i])
+        return s.metrics["max_error"], s.metrics["rejected"]
+
+    err, rej = jax.jit(jax.vmap(replay))(jnp.arange(n))
+    assert length >= 2
+    assert float(jnp.max(err)) < 1e-3, np.asarray(err)
+    assert float(jnp.sum(rej)) == 0
+
+
+def test_determinism_and_vmap(envs):
+    env = envs["position"]
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    runs = []
+    for _ in range(2):
+        s = reset(jax.random.PRNGKey(7))
+        for a in ([1.0, 0.2, -0.3], [-0.5, 0.5, -1.0]):
+            s = step(s, jnp.asarray(a))
+        runs.append(np.asarray(s.obs))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    keys = jax.random.split(jax.random.PRNGKey(0), 1024)
+    sb = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (1024, 3), minval=-1, maxval=1)
+    sb = jax.jit(jax.vmap(env.step))(sb, actions)
+    assert sb.obs.shape == (1024, 30)
+    assert np.all(np.isfinite(np.asarray(sb.obs)))
+    assert float(sb.metrics["diverged"].sum()) == 0
+    assert len(np.unique(np.asarray(sb.info["goal_index"]))) > 40  # goals are drawn from the whole set
+
+
+def test_commands_are_clipped_to_the_pose_box(envs):
+    env = envs["ac3"]
+    step = jax.jit(env.step)
+    s = env.reset_to(0)
+    for _ in range(4):  # push up: home is on the box's top face, so z must not rise
+        s = step(s, jnp.array([0.0, 0.0, 1.0]))
+    assert float(s.sim.tcp_pos[2]) <= 0.521 + 1e-6
+
+
+def test_orientation_agent_definitions(envs):
+    env = envs["orientation"]
+    s = env.reset_to(0)
+    zeta = np.asarray(s.info["zeta"])
+    assert np.allclose(np.asarray(s.obs[3:6]), zeta) and np.allclose(np.asarray(s.obs[:3]), 0.0)
+    step = jax.jit(env.step)
+    for _ in range(15):  # steer toward zeta at full speed: 0.045 rad per step reaches 0.5 rad in 12 steps
+        s = step(s, jnp.asarray(np.sign(zeta - np.asarray(s.info["theta"]))))
+    theta = np.asarray(s.info["theta"])
+    rmse = np.sqrt(np.mean((theta - zeta) ** 2))
+    assert float(s.reward) == pytest.approx(-rmse, abs=1e-6)
+    assert bool(s.done) == (rmse < np.deg2rad(3))
+    one = env_lib.make("orientation", goals=env.goals, model=env.model, one_shot=True)
+    s = one.step(one.reset_to(0), jnp.asarray(zeta))  # the authors' one-shot variant: angles = action
+    assert bool(s.done) and float(s.reward) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_bad_input(model, seen, envs, tmp_path):
+    env = envs["position"]
+    with pytest.raises(ValueError, match="NaN"):
+        env_lib.check_action(env, [np.nan, 0, 0])
+    with pytest.raises(ValueError, match="shape"):
+        env_lib.check_action(env, [0.0, 0.0])
+    s = env.step(env.reset_to(0), jnp.array([jnp.nan, jnp.inf, 0.0]))  # inside jit: treated as zero
+    assert np.all(np.isfinite(np.asarray(s.obs)))
+    with pytest.raises(ValueError, match="unknown mode"):
+        mjx_dlo.make("walk", goals=seen, model=model)
+    with pytest.raises(ValueError, match="unknown reward"):
+        mjx_dlo.make("position", goals=seen, model=model, reward="l2")
+    with pytest.raises(ValueError, match="unknown goal set"):
+        mjx_dlo.make("position", goals="nonsense", model=model)
+    with pytest.raises(FileNotFoundError):
+        goals.load(tmp_path / "missing.npz")
+    f = goals.save(tmp_path / "g.npz", seen, model, {"note": "test"})
+    other = sim.load(length=0.8)
+    with pytest.raises(ValueError, match="another scene"):
+        goals.load(f, other)
+    assert len(goals.load(f, model)) == len(seen)
+    bad = tmp_path / "corrupt.npz"
+    bad.write_bytes(f.read_bytes()[:200])
+    with pytest.raises(ValueError, match="corrupt"):
+        goals.load(bad, model)
+    with pytest.raises(ValueError, match=r"\(N, 4, 3\)"):
+        goals.goal_set(np.zeros((3, 4)))
+
+
+def test_user_goals(model):
+    """Users can pass their own shapes (e.g. motion capture), orientation 0 by default."""
+    start = goals.start_state(model, jnp.zeros(2))  # where an ac3 episode starts (settled under gravity)
+    pts = np.asarray(sim.features(model, start))[None] + np.array([0.01, 0.0, 0.0])
+    env = mjx_dlo.make("ac3", goals=goals.goal_set(pts), model=model)
+    s = env.reset_to(0)
+    assert float(s.metrics["max_error"]) == pytest.approx(0.01, abs=1e-9)
