@@ -4,8 +4,9 @@ A control step is the paper's: one TCP move of up to 4.5 cm per axis (inside the
 gripper pointing down) followed by settling the bar. Both engines run the same random command sequence;
 MuJoCo's C engine runs one environment per thread on all cores, settling until the fastest vertex is below
 1e-4 m/s, with the fastest timestep of a small sweep whose settled feature points stay within 0.1 mm of
-the JAX equilibrium. Also reported: compile time, Newton iterations, peak memory (in a subprocess per
-batch size), and a profile of one Newton iteration.
+the JAX equilibrium (median over environments; an environment whose bar buckled to the other side, more
+than 1 cm away, is counted, not averaged). Also reported: compile time, Newton iterations, peak memory
+(in a subprocess per batch size), and a profile of one Newton iteration.
 
     python -m benchmarks.sim                      # the full table (a few minutes on 2 cores)
     python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
@@ -41,7 +42,7 @@ def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
     return np.stack(out)
 
 
-def bench_jax(batch: int, steps: int, devices: int = 1) -> dict:
+def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -50,7 +51,10 @@ def bench_jax(batch: int, steps: int, devices: int = 1) -> dict:
     model = sim.load()
     cmd = commands(batch, steps + 1)
     quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
-    move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
+    if chunk:
+        move = lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk)  # noqa: E731
+    else:
+        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
     state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
     if devices > 1:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -78,7 +82,8 @@ def bench_jax(batch: int, steps: int, devices: int = 1) -> dict:
     wall = time.perf_counter() - t0
     it = np.stack(iters)
     return {
-        "engine": "jax" if devices == 1 else f"jax x{devices} devices",
+        "engine": ("jax vmap" if not chunk else f"jax move_tcp_batch(chunk={chunk})")
+        + ("" if devices == 1 else f" x{devices} devices"),
         "batch": batch,
         "ctrl_steps_per_s": batch * steps / wall,
         "compile_s": compile_s,
@@ -187,8 +192,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256, 1024])
     ap.add_argument("--steps", type=int, default=5, help="timed control steps per batch size")
     ap.add_argument("--mujoco-envs", type=int, default=16, help="environments for MuJoCo C")
-    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2])
+    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5])
     ap.add_argument("--devices", type=int, default=1, help="also run JAX sharded over N host devices")
+    ap.add_argument("--chunk", type=int, default=64, help="also run sim.move_tcp_batch with this chunk size")
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--json", help="write the results here as JSON")
     args = ap.parse_args()
@@ -196,7 +202,7 @@ def main() -> None:
     if args.worker:  # a fresh process per measurement: clean peak-memory numbers
         kind, *rest = args.worker
         if kind == "jax":
-            out = bench_jax(int(rest[0]), int(rest[1]), int(rest[2]))
+            out = bench_jax(int(rest[0]), int(rest[1]), int(rest[2]), int(rest[3]))
         else:
             out = {"profile": profile(int(rest[0]))}
         print(json.dumps(out))
@@ -212,24 +218,26 @@ def main() -> None:
     best = None
     for h in args.timesteps:
         row, feats = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
-        row["max_diff_to_jax_mm"] = float(np.abs(feats - ref_feats).max() * 1e3)
+        diff = np.abs(feats - ref_feats).max(axis=(1, 2)) * 1e3  # per environment, mm
+        row["median_diff_to_jax_mm"] = float(np.median(diff))
+        row["envs_on_another_branch"] = int(np.sum(diff > 10.0))  # buckled the other way (> 1 cm apart)
         print(json.dumps(row), flush=True)
-        if row["max_diff_to_jax_mm"] <= 0.1 and row["warnings"] == 0 and (
+        if row["median_diff_to_jax_mm"] <= 0.1 and row["warnings"] == 0 and (
             best is None or row["ctrl_steps_per_s"] > best["ctrl_steps_per_s"]
         ):
             best = row
     if best is None:
-        raise SystemExit("no MuJoCo setting reached the JAX equilibrium within 0.1 mm")
+        raise SystemExit("no MuJoCo setting reached the JAX equilibrium within 0.1 mm (median)")
     rows.append(best)
 
     for b in args.batches:
-        row = _subprocess(["jax", str(b), str(args.steps), "1"])
-        row["ratio_vs_mujoco"] = row["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
-        print(json.dumps(row), flush=True)
-        rows.append(row)
-        if args.devices > 1:
-            flags = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={args.devices}"}
-            row = _subprocess(["jax", str(b), str(args.steps), str(args.devices)], flags)
+        configs = [(1, 0, None)]
+        if args.devices > 1 and b % args.devices == 0:
+            configs.append((args.devices, 0, {"XLA_FLAGS": f"--xla_force_host_platform_device_count={args.devices}"}))
+        if args.chunk and b > args.chunk:
+            configs.append((1, args.chunk, None))
+        for devices, chunk, env in configs:
+            row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk)], env)
             row["ratio_vs_mujoco"] = row["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
             print(json.dumps(row), flush=True)
             rows.append(row)

@@ -328,9 +328,9 @@ def newton_step(
     Solves (H + shift I) dx = f_free with the exact Hessian H of :func:`energy` (block-tridiagonal
     Cholesky), caps the step at :data:`MAX_STEP`, and takes it (with a shift: or 3 or 9 times it, whichever
     is lowest) if it lowers the energy (Armijo), else stays put. With ``shift = 0`` this is Newton's method
-    (quadratic convergence). Past a buckling point the exact Hessian is indefinite and its factorisation fails; after a failed or rejected step the caller
-    retries with a larger shift (:func:`next_shift`), which shortens the step and steers it along the
-    buckling mode.
+    (quadratic convergence). Past a buckling point the exact Hessian is indefinite and its factorisation
+    fails; after a failed or rejected step the caller retries with a larger shift (:func:`next_shift`),
+    which shortens the step and steers it along the buckling mode.
 
     Args:
       x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.

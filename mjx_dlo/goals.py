@@ -180,15 +180,21 @@ def _run_paths(model: SceneModel, starts: sim.SimState, quats: jax.Array, path: 
     outs = []
     for i in range(0, n, chunk):
         idx = np.minimum(np.arange(i, i + chunk), n - 1)
-        part = jax.tree.map(lambda a: a[idx], (starts, quats))
+        take = min(chunk, n - i)
+        part = _take((starts, quats), idx)
         s, _ = run(part[0], part[1], jnp.asarray(path[idx]))
-        outs.append(jax.tree.map(lambda a: a[: min(chunk, n - i)], s))
+        outs.append(_take(s, np.arange(take)))
         if bar is not None:
-            bar.update(min(chunk, n - i))
+            bar.update(take)
     return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
 
 
 _RUNNERS: dict = {}
+
+
+def _take(tree, idx):
+    """Index every leaf of a batched pytree."""
+    return jax.tree.map(lambda a: a[idx], tree)
 
 
 def _run_paths_fn(model: SceneModel):

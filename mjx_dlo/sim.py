@@ -200,6 +200,18 @@ def move_tcp(
     )
 
 
+def move_tcp_batch(
+    model: SceneModel, states: SimState, pos: jax.Array, quat: jax.Array, *, chunk: int = 64, **kwargs
+) -> SimState:
+    """:func:`move_tcp` for a batch (leading axis of ``states``, ``pos`` (n, 3), ``quat`` (n, 4)), run as
+    ``vmap`` over chunks of ``chunk`` environments and a loop across chunks (``jax.lax.map``).
+
+    Equal to ``jax.vmap(move_tcp)`` but faster for large batches on a CPU: a chunk's Newton loop runs only
+    until the slowest of its own environments has converged, and a chunk's working set stays in cache.
+    """
+    return jax.lax.map(lambda a: move_tcp(model, *a, **kwargs), (states, pos, quat), batch_size=chunk)
+
+
 def step(model: SceneModel, state: SimState, q_next: jax.Array) -> SimState:
     """One dynamic step (MuJoCo's ``discrete`` integrator, h = the model's timestep) with the arm moving
     to joint angles ``q_next`` (7,) rad during the step. For dynamics; the control step is quasi-static."""
@@ -238,6 +250,7 @@ __all__ = [
     "features",
     "settle",
     "move_tcp",
+    "move_tcp_batch",
     "step",
     "check_command",
     "MujocoBackend",

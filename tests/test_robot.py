@@ -115,15 +115,22 @@ def test_arm_inside_a_larger_model():
         np.testing.assert_allclose(r, r_mj, atol=1e-10)
 
 
-def test_tcp_pose_matches_mjx(arm, model):
+def test_tcp_pose_matches_mjx():
+    """The JAX chain read from the full scene (flex included) equals MJX's kinematics on the rigid arm
+    (the same scene with the flex removed through MjSpec; MJX refuses flex models)."""
     from mujoco import mjx
 
-    mx = mjx.put_model(model)
+    from mjx_dlo import scene
+
+    full = scene.load()
+    rigid = scene.rigid_arm_model()
+    assert rigid.nflex == 0 and rigid.nq == 7
+    mx = mjx.put_model(rigid)
     dx = mjx.make_data(mx)
-    qs = jnp.asarray(np.vstack([robot.HOME_Q, random_q(arm, 2, seed=1)]))
+    qs = jnp.asarray(np.vstack([robot.HOME_Q, random_q(full.arm, 2, seed=1)]))
     out = jax.jit(jax.vmap(lambda q: mjx.kinematics(mx, dx.replace(qpos=q))))(qs)
-    s = model.site("tcp").id
-    ps, rs = jax.vmap(lambda q: robot.tcp_pose(arm, q))(qs)
+    s = rigid.site("tcp").id
+    ps, rs = jax.vmap(lambda q: robot.tcp_pose(full.arm, q))(qs)
     np.testing.assert_allclose(ps, out.site_xpos[:, s], atol=1e-6)
     np.testing.assert_allclose(rs, out.site_xmat[:, s].reshape(-1, 3, 3), atol=1e-6)
 
