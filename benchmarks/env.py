@@ -20,28 +20,34 @@ import mjx_dlo
 from mjx_dlo import boxes, goals, sim
 
 
-def bench_steps(batches: list[int], steps: int, n_per_zeta: int) -> None:
+def bench_steps(batches: list[int], steps: int, n_per_zeta: int, chunk: int) -> None:
+    """Env steps/s of ``jit(vmap(env.step))`` and of the chunked ``jax.lax.map(env.step, batch_size=chunk)``."""
     model = sim.load()
     gs = goals.load_or_generate(model, "seen", n_per_zeta=n_per_zeta)
     env = mjx_dlo.make("position", goals=gs, model=model)
-    print("| envs | env steps/s | compile s | rejected | diverged |\n|---|---|---|---|---|")
+    print("| envs | stepping | env steps/s | compile s | rejected | diverged |\n|---|---|---|---|---|---|")
     for b in batches:
-        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-        s = reset(jax.random.split(jax.random.PRNGKey(0), b))
-        key = jax.random.PRNGKey(1)
-        t0 = time.perf_counter()
-        s = step(s, jax.random.uniform(key, (b, 3), minval=-1, maxval=1))
-        jax.block_until_ready(s)
-        compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rej = div = 0.0
-        for k in range(steps):
-            s = step(s, jax.random.uniform(jax.random.fold_in(key, k), (b, 3), minval=-1, maxval=1))
+        variants = [("vmap", jax.vmap(env.step))]
+        if b > chunk:
+            variants.append((f"lax.map, chunks of {chunk}",
+                             lambda s, a: jax.lax.map(lambda x: env.step(*x), (s, a), batch_size=chunk)))
+        for name, fn in variants:
+            step = jax.jit(fn)
+            s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), b))
+            key = jax.random.PRNGKey(1)
+            t0 = time.perf_counter()
+            s = step(s, jax.random.uniform(key, (b, 3), minval=-1, maxval=1))
             jax.block_until_ready(s)
-            rej += float(s.metrics["rejected"].sum())
-            div += float(s.metrics["diverged"].sum())
-        wall = time.perf_counter() - t0
-        print(f"| {b} | {b * steps / wall:.1f} | {compile_s:.1f} | {rej:.0f} | {div:.0f} |", flush=True)
+            compile_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            rej = div = 0.0
+            for k in range(steps):
+                s = step(s, jax.random.uniform(jax.random.fold_in(key, k), (b, 3), minval=-1, maxval=1))
+                jax.block_until_ready(s)
+                rej += float(s.metrics["rejected"].sum())
+                div += float(s.metrics["diverged"].sum())
+            wall = time.perf_counter() - t0
+            print(f"| {b} | {name} | {b * steps / wall:.1f} | {compile_s:.1f} | {rej:.0f} | {div:.0f} |", flush=True)
 
 
 def bench_generate(sets: list[str], n_per_zeta: int, folder: str) -> None:
@@ -115,6 +121,7 @@ def main() -> None:
     a.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256, 1024])
     a.add_argument("--steps", type=int, default=5)
     a.add_argument("--n-per-zeta", type=int, default=125)
+    a.add_argument("--chunk", type=int, default=64)
     b = sub.add_parser("generate")
     b.add_argument("--sets", nargs="+", default=list(goals.SETS))
     b.add_argument("--n-per-zeta", type=int, default=125)
@@ -125,7 +132,7 @@ def main() -> None:
     c.add_argument("--out", default="docs/figures/straight_approach.png")
     args = ap.parse_args()
     if args.cmd == "steps":
-        bench_steps(args.batches, args.steps, args.n_per_zeta)
+        bench_steps(args.batches, args.steps, args.n_per_zeta, args.chunk)
     elif args.cmd == "generate":
         bench_generate(args.sets, args.n_per_zeta, args.out)
     else:

@@ -196,3 +196,18 @@ def test_user_goals(model):
     env = mjx_dlo.make("ac3", goals=goals.goal_set(pts), model=model)
     s = env.reset_to(0)
     assert float(s.metrics["max_error"]) == pytest.approx(0.01, abs=1e-9)
+
+
+def test_generation_is_deterministic_and_offers_the_papers_procedure(model, goal_dir):
+    a = goals.generate(model, "seen_flat", n_per_zeta=1, seed=5, progress=False)
+    b = goals.generate(model, "seen_flat", n_per_zeta=1, seed=5, progress=False)
+    np.testing.assert_array_equal(np.asarray(a.points), np.asarray(b.points))
+    c = goals.generate(model, "seen_flat", n_per_zeta=1, seed=6, progress=False)
+    assert not np.allclose(np.asarray(a.points), np.asarray(c.points))
+    box = np.asarray([[0.454, -0.2, 0.271], [0.604, 0.2, 0.521]])  # the small zeta = 0 goal box
+    assert np.all((np.asarray(a.tcp_pos) >= box[0] - 1e-6) & (np.asarray(a.tcp_pos) <= box[1] + 1e-6))
+    seq = goals.generate(model, "seen_flat", n_per_zeta=1, seed=5, procedure="sequential", progress=False)
+    assert len(seq) == 8 and np.all(np.isfinite(np.asarray(seq.points)))
+    assert np.all((np.asarray(seq.tcp_pos) >= box[0] - 1e-6) & (np.asarray(seq.tcp_pos) <= box[1] + 1e-6))
+    with pytest.raises(ValueError, match="procedure"):
+        goals.generate(model, "seen_flat", n_per_zeta=1, procedure="teleport")

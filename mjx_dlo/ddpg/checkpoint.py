@@ -174,6 +174,11 @@ class Policy:
     networks: Networks
     params: dict
     meta: dict
+    _act: object = dataclasses.field(repr=False, compare=False, default=None)
+
+    def __post_init__(self):
+        if self._act is None:
+            object.__setattr__(self, "_act", jax.jit(self.networks.act))
 
     @property
     def mode(self) -> str | None:
@@ -192,25 +197,7 @@ class Policy:
         if obs.ndim < 1 or obs.shape[-1] != self.obs_size:
             raise ValueError(f"this policy ({self.mode}) takes observations of shape (..., {self.obs_size}), "
                              f"got {obs.shape}")
-        return _act(self.networks, self.params, obs)
-
-
-@jax.jit
-def _act_impl(params, obs, nets):  # pragma: no cover - replaced below
-    raise NotImplementedError
-
-
-def _act(nets: Networks, params, obs):
-    return _jitted(nets)(params, obs)
-
-
-_JITS: dict = {}
-
-
-def _jitted(nets: Networks):
-    if nets not in _JITS:
-        _JITS[nets] = jax.jit(nets.act)
-    return _JITS[nets]
+        return self._act(self.params, obs)
 
 
 def load_policy(path: str | Path, *, mode: str | None = None, obs_size: int | None = None) -> Policy:

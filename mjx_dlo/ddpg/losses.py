@@ -46,7 +46,8 @@ def init_learner(nets: Networks, key: jax.Array, actor_opt: optax.GradientTransf
                  critic_opt: optax.GradientTransformation) -> LearnerState:
     """Fresh networks; targets start equal to them."""
     actor, critic = nets.init(key)
-    return LearnerState(actor=actor, critic=critic, target_actor=actor, target_critic=critic,
+    copy = lambda t: jax.tree.map(jnp.copy, t)  # noqa: E731  (distinct buffers: the state may be donated)
+    return LearnerState(actor=actor, critic=critic, target_actor=copy(actor), target_critic=copy(critic),
                         actor_opt=actor_opt.init(actor), critic_opt=critic_opt.init(critic), updates=jnp.int32(0))
 
 
