@@ -321,45 +321,62 @@ _ALPHAS = np.array([1.0, 3.0, 9.0])
 
 
 def newton_step(
-    fm: FlexModel, x: jax.Array, held: jax.Array, shift: jax.Array
+    fm: FlexModel, x: jax.Array, held: jax.Array, shift: jax.Array, chord: int = 1
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """One (Levenberg-Marquardt damped) Newton iteration toward static equilibrium.
 
-    Solves (H + shift I) dx = f_free with the exact Hessian H of :func:`energy` (block-tridiagonal
-    Cholesky), caps the step at :data:`MAX_STEP`, and takes it (with a shift: or 3 or 9 times it, whichever
-    is lowest) if it lowers the energy (Armijo), else stays put. With ``shift = 0`` this is Newton's method
-    (quadratic convergence). Past a buckling point the exact Hessian is indefinite and its factorisation
-    fails; after a failed or rejected step the caller retries with a larger shift (:func:`next_shift`),
-    which shortens the step and steers it along the buckling mode.
+    Factorises H + shift I, with H the exact Hessian of :func:`energy` (block-tridiagonal Cholesky), and
+    takes 1 + ``chord`` steps with that one factor: each solves (H + shift I) dx = f_free at the current
+    positions, caps the step at :data:`MAX_STEP`, and takes it (with a shift: or 3 or 9 times it, whichever
+    is lowest) if it lowers the energy (Armijo), else stays put. Assembling and factorising H costs about
+    three times a step, and a step with a slightly old factor does nearly as well as a fresh one, so the
+    chord steps make an iteration cheaper per unit of progress.
+
+    With ``shift = 0`` this is Newton's method (quadratic convergence). Past a buckling point the exact
+    Hessian is indefinite and its factorisation fails; after a failed or rejected first step the caller
+    retries with a larger shift (:func:`next_shift`), which shortens the step and steers it along the
+    buckling mode.
 
     Args:
       x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.
+      chord: extra steps with the same factorisation (static).
     Returns:
-      (x, step, failed): new positions (nvert, 3); the largest vertex displacement taken, m (inf when no
-      step was taken: then ``failed`` is True).
+      (x, step, failed): new positions (nvert, 3); the largest vertex displacement of the last step taken,
+      m (inf when the first step was not taken: then ``failed`` is True).
     """
     free, nf, nb = fm.free, fm.n_free_layers, fm.block
     x = x.at[fm.held].set(held)
-    f = (elastic_force(fm, x) + gravity_force(fm))[free]
     diag, upper = hessian_blocks(fm, x, 1.0)
-    dx = block_solve(block_cholesky(diag + shift * jnp.eye(nb), upper), f.reshape(nf, nb)).reshape(-1, 3)
-    dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-    slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
-    dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
-    e0 = energy(fm, x)
-    # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
-    # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
-    # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
-    # round-off, and picking a longer one would undo the convergence.
-    alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-    alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
-    trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(alphas)
-    ok = trial <= e0 - 1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
-    best = jnp.argmin(jnp.where(ok, trial, jnp.inf))
-    failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
-    dx = alphas[best] * dx
-    step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
-    return jnp.where(failed, x, x.at[free].add(dx)), step, failed
+    factor = block_cholesky(diag + shift * jnp.eye(nb), upper)
+
+    def one(x):
+        f = (elastic_force(fm, x) + gravity_force(fm))[free]
+        dx = block_solve(factor, f.reshape(nf, nb)).reshape(-1, 3)
+        dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+        slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
+        dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
+        e0 = energy(fm, x)
+        # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
+        # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
+        # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
+        # round-off, and picking a longer one would undo the convergence.
+        alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+        alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
+        trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(alphas)
+        ok = trial <= e0 - 1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
+        best = jnp.argmin(jnp.where(ok, trial, jnp.inf))
+        failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
+        dx = alphas[best] * dx
+        step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
+        return jnp.where(failed, x, x.at[free].add(dx)), step, failed
+
+    x, step, failed = one(x)
+    for _ in range(chord):
+        x2, step2, failed2 = one(x)
+        keep = failed | failed2  # a rejected chord step leaves the first step's result
+        x = jnp.where(keep, x, x2)
+        step = jnp.where(keep, step, step2)
+    return x, step, failed
 
 
 def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:

@@ -122,6 +122,7 @@ def move_tcp(
     xtol: float = 1e-8,
     xtol_path: float = 1e-5,
     max_iter: int = 40,
+    chord: int = 1,
 ) -> SimState:
     """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
 
@@ -140,6 +141,7 @@ def move_tcp(
       max_substeps: cap on the number of sub-steps (longer paths take longer sub-steps).
       xtol, xtol_path: Newton tolerances (largest vertex step, m) for the final and intermediate equilibria.
       max_iter: Newton iteration budget per sub-step.
+      chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
     """
     fm = model.flex
     pos = jnp.asarray(pos, jnp.float64)
@@ -160,7 +162,7 @@ def move_tcp(
     def body(c):
         k, x, x_prev, it, shift, failed_before = c
         p, r = pose_at(k)
-        x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift)
+        x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift, chord)
         conv = step <= jnp.where(k == n, xtol, xtol_path)
         advance = conv & (k < n)
         x_next = jnp.where(advance, 2.0 * x_new - x_prev, x_new)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import signal
 import threading
 import time
@@ -156,7 +157,9 @@ def _mean(x) -> jax.Array:
 @dataclasses.dataclass(frozen=True)
 class Program:
     """The pure functions of a training run. ``init(key) -> TrainingState``; ``epoch(state) -> (state,
-    metrics)`` runs ``chunk`` vector steps; ``shardings(mesh)`` places a state on a device mesh."""
+    metrics)`` runs ``chunk`` vector steps; ``shardings(mesh, state)`` is the state's placement on a device mesh
+    (environments, their buffer columns and OU noise split along axis ``data``, the rest replicated).
+    ``jax.jit(jax.vmap(epoch))`` on ``jax.vmap(init)(keys)`` trains one run per key."""
 
     networks: Networks
     init: Callable
@@ -386,6 +389,12 @@ def train(
       log: where one-line messages go.
     Returns (final state, summary dict: steps, episodes, seconds, compile_s, interrupted, checkpoint, eval).
     """
+    folder = Path(out) / "checkpoints" if out is not None else None
+    if resume and folder is None:
+        raise ValueError("resume needs the run folder (out)")
+    if not resume and folder is not None and ckpt.checkpoints(folder):
+        raise ckpt.CheckpointError(f"{folder} already holds checkpoints: pass resume=true to continue that run, "
+                                   f"or choose another output folder")
     env = env if env is not None else make_env(cfg)
     length = int(env.episode_length)
     total = cfg.episodes * length
@@ -394,12 +403,9 @@ def train(
     key = jax.random.PRNGKey(cfg.seed)
     sh = prog.shardings(mesh, jax.eval_shape(prog.init, key))
     state = jax.jit(prog.init, out_shardings=sh)(key)
-    folder = Path(out) / "checkpoints" if out is not None else None
     meta_base = {"env": _env_meta(env), "networks": {"hidden": list(cfg.hidden)}, "config": cfg.to_dict()}
 
     if resume:
-        if folder is None:
-            raise ValueError("resume needs the run folder (out)")
         found = ckpt.checkpoints(folder)
         if found:
             meta = ckpt.read_meta(found[-1])
@@ -409,9 +415,6 @@ def train(
             log(f"resumed from {found[-1]} (step {int(state.steps)} of {total})")
         else:
             log(f"no checkpoint in {folder}: starting from scratch")
-    elif folder is not None and ckpt.checkpoints(folder):
-        raise ckpt.CheckpointError(f"{folder} already holds checkpoints: pass resume=true to continue that run, "
-                                   f"or choose another output folder")
 
     t0 = time.perf_counter()
     epoch = jax.jit(prog.epoch, in_shardings=(sh,),
@@ -443,6 +446,9 @@ def train(
                      sps=prog.chunk * cfg.num_envs / dt, seconds=time.perf_counter() - t_start)
             if progress_fn is not None:
                 progress_fn(steps, m)
+            if not (math.isfinite(m["critic_loss"]) and math.isfinite(m["actor_loss"])):
+                raise FloatingPointError(f"training diverged at step {steps}: critic loss {m['critic_loss']}, actor "
+                                         f"loss {m['actor_loss']} (last checkpoint: {last_ckpt})")
             ep_every = cfg.checkpoint_every * length
             if stop.flag:
                 interrupted = True
