@@ -9,9 +9,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from mjx_dlo import flex, robot, scene, sim  # noqa: E402
+from mjx_dlo import ddpg, flex, robot, scene, sim  # noqa: E402
 from mjx_dlo.env import Env, EnvState, make  # noqa: E402
 from mjx_dlo.goals import GoalSet, goal_set  # noqa: E402
 
 __version__ = "0.1.0"
-__all__ = ["flex", "robot", "scene", "sim", "make", "Env", "EnvState", "GoalSet", "goal_set", "__version__"]
+__all__ = ["ddpg", "flex", "robot", "scene", "sim", "make", "Env", "EnvState", "GoalSet", "goal_set", "__version__"]

@@ -85,6 +85,8 @@ class TrainConfig:
     log_every: int = 10  # vector steps per jitted chunk and progress report (a divisor of episode_length is used)
     checkpoint_every: int = 10  # episodes between checkpoints (0: only at the end)
     keep_checkpoints: int = 3  # newest checkpoints kept (0: all)
+    env_chunk: int | None = None  # step the envs in sequential chunks of this many (jax.lax.map; one device);
+    #                               None: one vmap over all. Same numbers, faster for the bar physics on a CPU.
     devices: int | None = None  # devices to shard across; None: all local devices
     eval: bool = False  # after training, run the deterministic policy once on every goal
 
@@ -180,7 +182,13 @@ def make_train_step(env, cfg: TrainConfig, chunk: int | None = None, mesh: Mesh 
     update = make_update(nets, actor_opt, critic_opt, gamma=cfg.gamma, tau=cfg.tau, reduce=cfg.grad_reduce)
     oup = ou.OUParams(theta=cfg.ou_theta, sigma=cfg.ou_sigma, dt=cfg.ou_dt)
     start_after = cfg.start_after if cfg.start_after is not None else cfg.batch_size * cfg.workers
+    start_after = min(int(start_after), 2**31 - 1)  # compared with an int32 count (a larger value: never)
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
+    if cfg.env_chunk is not None and cfg.env_chunk < E and (mesh is None or mesh.size == 1):
+        # On a CPU each chunk's settle loop stops at its own slowest member (1.34x at 256 envs, benchmarks/train.py);
+        # not across devices, where the environment axis is sharded instead.
+        def vstep(states, actions):
+            return jax.lax.map(lambda sa: env.step(*sa), (states, actions), batch_size=cfg.env_chunk)
     f32 = jnp.float32
     batch_sharding = None
     if mesh is not None and cfg.batch_size % mesh.size == 0:

@@ -164,7 +164,7 @@ def restore(path: str | Path, target):
     return _restore_into(target, _read(path, STATE, meta), f"checkpoint {path}"), meta
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class Policy:
     """A saved actor: ``policy(obs)`` -> action, jitted. obs (..., obs_size) -> (..., action_size) in [-1, 1].
 

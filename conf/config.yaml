@@ -1,0 +1,37 @@
+# python train.py agent=position num_envs=256        (any field below can be overridden: key=value)
+# Field meanings: mjx_dlo/train.py (TrainConfig) and train.py (RunConfig). The agent group sets the
+# environment mode and its episode budget; the ddpg group the update scheme (paper / authors).
+defaults:
+  - run_schema
+  - _self_
+  - agent: position
+  - ddpg: paper
+  - override hydra/job_logging: none
+  - override hydra/hydra_logging: none
+
+# environment
+reward: max              # max, mean, sum, dtw
+goals: null              # goal set (seen, unseen, large, *_flat) or an .npz file; null: the agent's default
+n_per_zeta: 125          # goal-set size per orientation (x 8); generated and cached on first use
+delta: null              # success threshold, m (rad for orientation); null: 0.05 m / 3 degrees
+episode_length: null     # control steps per episode; null: 300 (100 for orientation)
+# run
+num_envs: 32             # batched environments sharing one actor and one critic
+episodes: 100            # episodes per environment
+seed: 0
+# DDPG
+batch_size: 128
+updates_per_step: 1      # gradient updates per vector step (num_envs transitions)
+buffer_size: 50000       # replay capacity, transitions
+# bookkeeping
+log_every: 10            # vector steps per jitted chunk / progress update
+checkpoint_every: 10     # episodes between checkpoints (and one at the end)
+out: null                # run folder; null: outputs/<agent>/<date-time>-s<seed> (resume: the newest one)
+resume: false            # continue the run in `out` (or the newest of outputs/<agent>) from its last checkpoint
+
+hydra:
+  job:
+    chdir: false         # keep the working directory; outputs go to `out`
+  run:
+    dir: .
+  output_subdir: null    # the run folder gets config.yaml from train.py instead of .hydra/

@@ -1,0 +1,67 @@
+"""``python train.py``: the Hydra CLI end to end, in subprocesses (fresh goal cache, persistent compile cache)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_dlo import ddpg
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def cli_env(tmp_path_factory, request):
+    """Environment of the CLI runs: a temporary MJX_DLO_CACHE (goal sets generated afresh, shared by the tests
+    of this module) and JAX's persistent compilation cache in .pytest_cache."""
+    return {**os.environ, "MJX_DLO_CACHE": str(tmp_path_factory.mktemp("cache")), "PYTHONPATH": str(ROOT),
+            "JAX_COMPILATION_CACHE_DIR": str(request.config.cache.mkdir("jax-compile"))}
+
+
+def run_cli(args: list[str], env: dict, timeout: int = 400) -> subprocess.CompletedProcess:
+    r = subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0, f"train.py {' '.join(args)} failed:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
+    return r
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_orientation_agent_trains(tmp_path, cli_env):
+    out = tmp_path / "orientation"
+    r = run_cli(["agent=orientation", "n_per_zeta=1", f"out={out}", "progress=false"], cli_env)
+    rows = read_csv(out / "metrics.csv")
+    assert int(rows[-1]["step"]) == 20 * 100 and float(rows[-1]["transitions"]) == 20 * 100 * 32
+    m = re.search(r"evaluation on (\d+) goals: success ([\d.]+)", r.stdout)
+    assert m and int(m.group(1)) == 8, r.stdout
+    assert float(m.group(2)) >= 0.75, r.stdout  # Agent_o is given zeta: it learns to turn the gripper to it
+    assert (out / "tb").is_dir() and (out / "config.yaml").is_file()
+    act = ddpg.load_policy(out, mode="orientation", obs_size=18)
+    a = np.asarray(act(np.zeros((5, 18), np.float32)))
+    assert a.shape == (5, 3) and np.all(np.abs(a) <= 1)
+
+
+def test_position_agent_tiny_run(tmp_path, cli_env):
+    out = tmp_path / "position"
+    args = ["agent=position", "num_envs=2", "episodes=1", "episode_length=3", "n_per_zeta=1", "batch_size=4",
+            f"out={out}", "progress=false"]
+    r = run_cli(args, cli_env)
+    rows = read_csv(out / "metrics.csv")
+    assert [int(x["step"]) for x in rows] == [3] and float(rows[0]["updates"]) == 2, rows
+    assert "checkpoints/step-0000000003" in r.stdout
+    act = ddpg.load_policy(out)
+    assert act.mode == "position" and np.asarray(act(np.zeros(30, np.float32))).shape == (3,)
+    # a second run into the same folder without resume is refused with a clear message
+    r = subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, env=cli_env, capture_output=True, text=True,
+                       timeout=400)
+    assert r.returncode == 2 and "pass resume=true" in r.stderr, r.stderr[-2000:]
