@@ -141,7 +141,7 @@ def _merge_sections(root: ET.Element) -> None:
     seen: dict[str, ET.Element] = {}
     for child in list(root):
         if child.tag in ("compiler", "option", "size", "visual", "statistic"):
-            if child.tag in seen:  # the scene's own setting comes last in document order? keep the first
+            if child.tag in seen:  # a singleton section repeated by an included file: the first one wins
                 root.remove(child)
             else:
                 seen[child.tag] = child
