@@ -29,6 +29,9 @@ jax.config.update("jax_enable_x64", True)
 
 #: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
 REASONS = (*robot.REASONS, "no equilibrium")
+#: Longest TCP move (m) and turn (rad) between two equilibria along a commanded path (both backends).
+MAX_SUBSTEP = 0.015
+MAX_SUBROT = 0.075
 
 
 @struct.dataclass
@@ -116,8 +119,8 @@ def move_tcp(
     pos: jax.Array,
     quat: jax.Array,
     *,
-    max_substep: float = 0.015,
-    max_subrot: float = 0.075,
+    max_substep: float = MAX_SUBSTEP,
+    max_subrot: float = MAX_SUBROT,
     max_substeps: int = 64,
     xtol: float = 1e-8,
     xtol_path: float = 1e-5,
