@@ -375,11 +375,6 @@ def held_positions(sm: SceneModel, tcp_pos: jax.Array, tcp_rot: jax.Array) -> ja
     return tcp_pos + sm.held_local @ tcp_rot.T
 
 
-def layer_spacing(p: SceneParams) -> float:
-    """Distance between node layers along the axis, m."""
-    return p.length / (p.layers - 1)
-
-
 __all__ = [
     "SceneParams",
     "SceneModel",
@@ -389,5 +384,4 @@ __all__ = [
     "feature_points",
     "held_positions",
     "rigid_arm_model",
-    "layer_spacing",
 ]
