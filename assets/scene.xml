@@ -28,7 +28,9 @@
     <!-- The clamp holding the bottom of the bar (visual only). -->
     <geom name="clamp" type="box" size="0.045 0.045 0.02" pos="0.554 0 -0.505" rgba="0.3 0.3 0.35 1"
           contype="0" conaffinity="0"/>
-    <camera name="front" pos="2.1 0 0.15" xyaxes="0 1 0 -0.1 0 1" fovy="45"/>
-    <camera name="side" pos="0.554 -2.1 0.15" xyaxes="1 0 0 0 0.1 1" fovy="45"/>
+    <!-- front looks along -x (world +y to the right), side along +y; both frame the arm and the bar over the
+         whole TCP workspace (|y| <= 0.5 m). -->
+    <camera name="front" pos="2.55 0 0.35" xyaxes="0 1 0 -0.1 0 1" fovy="45"/>
+    <camera name="side" pos="0.35 -2.1 0.35" xyaxes="1 0 0 0 0.1 1" fovy="45"/>
   </worldbody>
 </mujoco>

@@ -42,7 +42,7 @@ def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
     return np.stack(out)
 
 
-def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0) -> dict:
+def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -51,10 +51,7 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0) -> dict:
     model = sim.load()
     cmd = commands(batch, steps + 1)
     quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
-    if chunk:
-        move = lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk)  # noqa: E731
-    else:
-        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
+    mesh = None
     state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
     if devices > 1:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -65,6 +62,10 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0) -> dict:
         quat = jax.device_put(quat, shard)
     else:
         shard = None
+    if chunk:
+        move = lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk, chord=chord, mesh=mesh)  # noqa: E731
+    else:
+        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
     move = jax.jit(move)
     put = (lambda a: jax.device_put(jnp.asarray(a), shard)) if shard else jnp.asarray
     t0 = time.perf_counter()
@@ -83,7 +84,7 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0) -> dict:
     it = np.stack(iters)
     return {
         "engine": ("jax vmap" if not chunk else f"jax move_tcp_batch(chunk={chunk})")
-        + ("" if devices == 1 else f" x{devices} devices"),
+        + ("" if devices == 1 else f" x{devices} devices") + ("" if chord == 1 else f" chord={chord}"),
         "batch": batch,
         "ctrl_steps_per_s": batch * steps / wall,
         "compile_s": compile_s,
@@ -92,6 +93,7 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0) -> dict:
         "rejected": rejected,
         "diverged": diverged,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
+        "features": np.asarray(jax.vmap(lambda s: sim.features(model, s))(state)).tolist(),
     }
 
 
@@ -193,8 +195,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5, help="timed control steps per batch size")
     ap.add_argument("--mujoco-envs", type=int, default=16, help="environments for MuJoCo C")
     ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5])
-    ap.add_argument("--devices", type=int, default=1, help="also run JAX sharded over N host devices")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="also run move_tcp_batch split over N host devices (one thread each)")
     ap.add_argument("--chunk", type=int, default=64, help="also run sim.move_tcp_batch with this chunk size")
+    ap.add_argument("--chords", type=int, nargs="*", default=[],
+                    help="also run move_tcp_batch with these chord values (Newton steps per factorisation - 1)")
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--json", help="write the results here as JSON")
     args = ap.parse_args()
@@ -202,7 +207,7 @@ def main() -> None:
     if args.worker:  # a fresh process per measurement: clean peak-memory numbers
         kind, *rest = args.worker
         if kind == "jax":
-            out = bench_jax(int(rest[0]), int(rest[1]), int(rest[2]), int(rest[3]))
+            out = bench_jax(*(int(r) for r in rest))
         else:
             out = {"profile": profile(int(rest[0]))}
         print(json.dumps(out))
@@ -232,12 +237,20 @@ def main() -> None:
 
     for b in args.batches:
         configs = [(1, 0, None)]
-        if args.devices > 1 and b % args.devices == 0:
-            configs.append((args.devices, 0, {"XLA_FLAGS": f"--xla_force_host_platform_device_count={args.devices}"}))
         if args.chunk and b > args.chunk:
             configs.append((1, args.chunk, None))
-        for devices, chunk, env in configs:
-            row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk)], env)
+            configs += [(1, args.chunk, None, c) for c in args.chords if c != 1]
+        if args.devices > 1 and b % args.devices == 0:  # packed, each device settling its own share
+            configs.append((args.devices, args.chunk, {"XLA_FLAGS": f"--xla_force_host_platform_device_count="
+                                                                    f"{args.devices}"}))
+        reference = None  # the default (chord=1) run's final feature points, (b, 4, 3) m
+        for devices, chunk, env, *chord in configs:
+            row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk), *map(str, chord)], env)
+            feats = np.asarray(row.pop("features"))
+            if not chord:
+                reference = feats
+            else:  # buckled to the other side than the default run (final features > 1 cm apart)
+                row["envs_on_another_branch"] = int(np.sum(np.abs(feats - reference).max(axis=(1, 2)) > 0.01))
             row["ratio_vs_mujoco"] = row["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
             print(json.dumps(row), flush=True)
             rows.append(row)

@@ -3,7 +3,8 @@
     python -m benchmarks.train updates                       # updates/s of the paper's networks at several batches
     python -m benchmarks.train program --mode orientation    # the training program: env steps/s with and without
     python -m benchmarks.train program --mode position --num-envs 64 --chunks 2   # updates (ratio in one run)
-    python -m benchmarks.train program --mode position --num-envs 256 --env-chunk 64   # + chunked env stepping
+    python -m benchmarks.train program --mode position --num-envs 256 --env-chunk 64   # + packed env stepping
+    python -m benchmarks.train curve outputs/position/budget30 --out docs/figures/learning_curve.png
 
 Every number is measured after compiling (compile time printed apart), with ``block_until_ready`` before
 reading the clock. ``program`` runs the same jitted chunk twice in one process: once with learning (1 update
@@ -18,6 +19,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 import mjx_dlo  # noqa: F401  (x64 on, as in training)
@@ -102,6 +104,42 @@ def bench_program(mode: str, num_envs: int, chunks: int, chunk: int, n_per_zeta:
         print(f"env_chunk {env_chunk}: {rates[True, env_chunk] / rates[True, None]:.2f}x the steps/s of one vmap")
 
 
+def plot_curves(runs: list[str], out: str) -> None:
+    """Learning curves of training runs (their ``metrics.csv``): the success rate of the exploring policy
+    (the fraction of environments within delta after each chunk, and of the ended episodes that reached delta at
+    some step, the paper's break-on-done success)
+    against wall-clock minutes and against transitions."""
+    import csv
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 3.6), layout="constrained")
+    ax_t, ax_n = fig.subplots(1, 2, sharey=True)
+    for run in runs:
+        with open(f"{run}/metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+        if not rows:
+            raise SystemExit(f"{run}/metrics.csv has no rows")
+        col = lambda k, rows=rows: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])  # noqa: E731
+        minutes, trans, succ, ep = col("seconds") / 60, col("transitions"), col("success"), col("episode_success")
+        name = run.rstrip("/").split("/")[-2] + "/" + run.rstrip("/").split("/")[-1]
+        for ax, x in ((ax_t, minutes), (ax_n, trans)):
+            ax.plot(x, succ, label=f"{name}: within delta now")
+            ok = np.isfinite(ep)
+            ax.plot(x[ok], ep[ok], "o-", ms=3, label=f"{name}: episodes that reached delta at some step")
+        print(f"{name}: {trans[-1]:,.0f} transitions in {minutes[-1]:.1f} min "
+              f"({trans[-1] / (60 * minutes[-1]):.0f}/s), last success {succ[-1]:.3f}")
+    ax_t.set_xlabel("wall-clock training time, min")
+    ax_n.set_xlabel("transitions")
+    ax_t.set_ylabel("success rate (exploring policy, training goals)")
+    ax_t.legend(fontsize=7)
+    for ax in (ax_t, ax_n):
+        ax.grid(alpha=0.3)
+    FigureCanvasAgg(fig).print_figure(out, dpi=120)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -117,8 +155,13 @@ def main() -> None:
     b.add_argument("--chunk", type=int, default=20)
     b.add_argument("--n-per-zeta", type=int, default=125)
     b.add_argument("--env-chunk", type=int, default=None, help="also time env_chunk (jax.lax.map) stepping")
+    c = sub.add_parser("curve")
+    c.add_argument("runs", nargs="+", help="training run folders (with metrics.csv)")
+    c.add_argument("--out", default="learning_curve.png")
     args = ap.parse_args()
-    if args.cmd == "updates":
+    if args.cmd == "curve":
+        plot_curves(args.runs, args.out)
+    elif args.cmd == "updates":
         bench_updates(args.batches, args.n, args.obs, args.act)
     else:
         bench_program(args.mode, args.num_envs, args.chunks, args.chunk, args.n_per_zeta, args.env_chunk)

@@ -18,6 +18,7 @@ episode_length: null     # control steps per episode; null: 300 (100 for orienta
 # run
 num_envs: 32             # batched environments sharing one actor and one critic
 episodes: 100            # episodes per environment
+minutes: null            # wall-clock budget of the training loop; when spent: checkpoint and stop (resume=true goes on)
 seed: 0
 # DDPG
 batch_size: 128

@@ -95,13 +95,31 @@ class Env:
         idx = jax.random.randint(key, (), 0, len(self.goals))
         return self.reset_to(idx)
 
-    def reset_to(self, goal_index: jax.Array) -> EnvState:
-        """A new episode on goal ``goal_index`` (evaluation runs every goal once)."""
+    def reset_to(self, goal_index: jax.Array, theta: jax.Array | None = None,
+                 start: sim.SimState | None = None) -> EnvState:
+        """A new episode on goal ``goal_index`` (evaluation runs every goal once).
+
+        Args:
+          theta: (3,) gripper angles, rad, to start with instead of the mode's default (the goal's zeta in
+            ``position`` mode, 0 otherwise), e.g. Agent_o's output when chaining MultiAC6. Unless ``start`` is
+            given, the bar then starts settled with the gripper at home turned to ``theta``
+            (:func:`mjx_dlo.goals.start_state`, one control step inside). The pose box stays the goal's.
+          start: the simulator state to start from (default: the episode start of the goal's orientation, or
+            the one made for ``theta``). Ignored in ``orientation`` mode (no bar physics).
+        A diverged bar is restored to the goal's default start, whatever the episode started from.
+        """
         g = jax.tree.map(lambda a: a[goal_index], self.goals)
         si = jnp.asarray(self.start_index)[goal_index]
-        s = jax.tree.map(lambda a: a[si], self.starts)
         zeta = jnp.concatenate([g.zeta, jnp.zeros(1)])
-        theta = jnp.zeros(3) if self.mode == "orientation" else self._start_theta(zeta)
+        if start is not None and self.mode != "orientation":
+            s = start
+        elif theta is not None and self.mode != "orientation":
+            s = goals_lib.start_state(self.model, jnp.asarray(theta, jnp.float64).reshape(3))
+        else:
+            s = jax.tree.map(lambda a: a[si], self.starts)
+        if theta is None:
+            theta = jnp.zeros(3) if self.mode == "orientation" else self._start_theta(zeta)
+        theta = jnp.asarray(theta, jnp.float64).reshape(3)
         info = {"goal": g.points, "zeta": zeta, "theta": theta, "prev_tcp": s.tcp_pos,
                 "prev_theta": theta, "goal_index": jnp.asarray(goal_index, jnp.int32),
                 "start_index": jnp.asarray(si, jnp.int32)}
@@ -114,8 +132,7 @@ class Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step. ``action`` (action_size,) in [-1, 1] (clipped); non-finite actions raise
         when checked with :func:`check_action` and are treated as zero inside jit."""
-        action = jnp.asarray(action, jnp.float64)
-        action = jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
+        action = clean_action(action)
         info = dict(state.info)
         info["prev_tcp"], info["prev_theta"] = state.sim.tcp_pos, info["theta"]
         if self.mode == "orientation":
@@ -125,11 +142,36 @@ class Env:
             info["theta"] = theta
             no = jnp.zeros((), bool)
             return self._finish(state.sim, info, state.steps + 1, rejected=no, diverged=no)
-        box = jnp.asarray(boxes.pose_boxes(self.start_zetas))[state.info["start_index"]]
-        target = jnp.clip(state.sim.tcp_pos + ACTION_SCALE * action[:3], box[0], box[1])
-        if self.mode == "ac6":
-            info["theta"] = jnp.clip(info["theta"] + ACTION_SCALE * action[3:], -THETA_LIMIT, THETA_LIMIT)
+        target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action, state.info["start_index"])
         new = sim.move_tcp(self.model, state.sim, target, boxes.tcp_quat(info["theta"]))
+        return self._settled(state, info, new)
+
+    def step_batch(self, states: EnvState, actions: jax.Array, chunk: int = 64, mesh=None) -> EnvState:
+        """:meth:`step` for a batch (leading axis of ``states``, ``actions`` (n, action_size)).
+
+        Equal to ``jax.vmap(env.step)``, but the bars settle in :func:`mjx_dlo.sim.move_tcp_batch`, which
+        packs the Newton iterations of the environments still settling into chunks of ``chunk``: on a CPU
+        the batch then costs about its total iterations instead of its size times its slowest member's.
+        ``mesh``: a 1-D device mesh to split the settles over (each device packs its own share).
+        """
+        if self.mode == "orientation":
+            return jax.vmap(self.step)(states, actions)
+
+        def command(state, action):
+            action = clean_action(action)
+            info = dict(state.info)
+            info["prev_tcp"], info["prev_theta"] = state.sim.tcp_pos, info["theta"]
+            target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action,
+                                                 state.info["start_index"])
+            return info, target, boxes.tcp_quat(info["theta"])
+
+        infos, targets, quats = jax.vmap(command)(states, actions)
+        new = sim.move_tcp_batch(self.model, states.sim, targets, quats, chunk=chunk, mesh=mesh)
+        return jax.vmap(self._settled)(states, infos, new)
+
+    def _settled(self, state: EnvState, info: dict, new: sim.SimState) -> EnvState:
+        """The step's outcome once the bar has settled: a refused command keeps the gripper angles, a diverged
+        bar is restored to the episode's start."""
         rejected = new.rejected & ~new.diverged
         info["theta"] = jnp.where(rejected, info["prev_theta"], info["theta"])
         start = jax.tree.map(lambda a: a[state.info["start_index"]], self.starts)
@@ -137,31 +179,80 @@ class Env:
         info["theta"] = jnp.where(new.diverged, self._start_theta(info["zeta"]), info["theta"])
         return self._finish(new, info, state.steps + 1, rejected=rejected, diverged=new.diverged)
 
+    def command(self, tcp_pos: jax.Array, theta: jax.Array, action: jax.Array,
+                start_index: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """What an action commands (``position``, ``ac3``, ``ac6``): (TCP target (3,) m, gripper angles (3,) rad).
+
+        ``tcp_pos`` (3,) m, ``theta`` (3,) rad: the current TCP position and gripper angles; ``action``
+        (action_size,) in [-1, 1] (see :func:`clean_action`); ``start_index`` () the episode's orientation.
+        The target moves ``ACTION_SCALE * action[:3]`` and is clipped to the episode's pose box; in ``ac6`` mode
+        the angles turn by ``ACTION_SCALE * action[3:]``, clipped to +-``THETA_LIMIT``. Shared by :meth:`step`
+        and the MuJoCo-backend evaluation (:mod:`mjx_dlo.evaluate.mujoco`).
+        """
+        box = jnp.asarray(boxes.pose_boxes(self.start_zetas))[start_index]
+        target = jnp.clip(tcp_pos + ACTION_SCALE * action[:3], box[0], box[1])
+        if self.mode == "ac6":
+            theta = jnp.clip(theta + ACTION_SCALE * action[3:], -THETA_LIMIT, THETA_LIMIT)
+        return target, theta
+
     # ------------------------------------------------------------------ observation, reward
     def _finish(self, s: sim.SimState, info: dict, steps, *, rejected, diverged) -> EnvState:
         goal = info["goal"]
-        if self.mode == "orientation":
-            err = jnp.sqrt(jnp.mean((info["theta"] - info["zeta"]) ** 2))
-            obs = jnp.concatenate([info["theta"], info["zeta"], goal.reshape(-1)])
-            metric, max_e, mean_e = err, err, err
-        else:
-            f = sim.features(self.model, s)
-            metric = rewards.metric(self.reward, f, goal)
-            d = jnp.linalg.norm(f - goal, axis=-1)
-            max_e, mean_e = jnp.max(d), jnp.mean(d)
-            vel = s.tcp_pos - info["prev_tcp"]
-            parts = [s.tcp_pos, vel, f.reshape(-1), goal.reshape(-1)]
-            if self.mode == "ac6":
-                parts = [s.tcp_pos, info["theta"], vel, info["theta"] - info["prev_theta"],
-                         f.reshape(-1), goal.reshape(-1)]
-            obs = jnp.concatenate(parts)
+        f = None if self.mode == "orientation" else sim.features(self.model, s)
+        metric, max_e, mean_e = goal_errors(self.mode, self.reward, info["theta"], info["zeta"], f, goal)
+        obs = observation(self.mode, s.tcp_pos, info["prev_tcp"], info["theta"], info["prev_theta"], info["zeta"],
+                          f, goal)
         done = metric < self.delta
         f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
         metrics = {"max_error": f32(max_e), "mean_error": f32(mean_e), "success": f32(done),
                    "rejected": f32(rejected), "diverged": f32(diverged)}
-        return EnvState(sim=s, obs=f32(obs), reward=f32(-metric), done=done,
+        return EnvState(sim=s, obs=obs, reward=f32(-metric), done=done,
                         truncated=steps >= self.episode_length, metrics=metrics, info=info,
                         steps=jnp.asarray(steps, jnp.int32))
+
+
+def clean_action(action: jax.Array) -> jax.Array:
+    """An action as the environments apply it: float64, non-finite entries zeroed, clipped to [-1, 1]."""
+    action = jnp.asarray(action, jnp.float64)
+    return jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
+
+
+def observation(mode: str, tcp_pos: jax.Array, prev_tcp: jax.Array, theta: jax.Array, prev_theta: jax.Array,
+                zeta: jax.Array, features: jax.Array | None, goal: jax.Array) -> jax.Array:
+    """The observation of ``mode`` (float32), the one function the environments and the MuJoCo-backend
+    evaluation build it with.
+
+    Args:
+      tcp_pos, prev_tcp: (3,) TCP position now and before the last step, m (their difference is the velocity).
+      theta, prev_theta: (3,) gripper angles now and before the last step, rad.  zeta: (3,) the goal's, rad.
+      features: (4, 3) the bar's feature points, m (unused, may be None, in ``orientation`` mode).
+      goal: (4, 3) the goal's feature points, m.
+    Returns:
+      ``orientation`` (18,) [theta, zeta, goal]; ``position`` / ``ac3`` (30,) [tcp, tcp velocity, features,
+      goal]; ``ac6`` (36,) [tcp, theta, tcp velocity, theta velocity, features, goal].
+    """
+    if mode == "orientation":
+        parts = [theta, zeta, goal.reshape(-1)]
+    else:
+        vel = tcp_pos - prev_tcp
+        parts = [tcp_pos, vel, features.reshape(-1), goal.reshape(-1)]
+        if mode == "ac6":
+            parts = [tcp_pos, theta, vel, theta - prev_theta, features.reshape(-1), goal.reshape(-1)]
+    return jnp.asarray(jnp.concatenate([jnp.asarray(p, jnp.float64) for p in parts]), jnp.float32)
+
+
+def goal_errors(mode: str, reward: str, theta: jax.Array, zeta: jax.Array, features: jax.Array | None,
+                goal: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(metric, max error, mean error) (), the success metric (``-reward``) and the errors of an episode's state.
+
+    Orientation mode: all three are the RMSE between theta (3,) and zeta (3,), rad. Otherwise: the reward's
+    metric (:mod:`mjx_dlo.rewards`) and the largest / mean distance between features (4, 3) and goal (4, 3), m.
+    """
+    if mode == "orientation":
+        err = jnp.sqrt(jnp.mean((theta - zeta) ** 2))
+        return err, err, err
+    d = rewards.distances(features, goal)
+    return rewards.metric(reward, features, goal), jnp.max(d), jnp.mean(d)
 
 
 def check_action(env: Env, action) -> np.ndarray:

@@ -171,6 +171,29 @@ def energy(fm: FlexModel, x: jax.Array) -> jax.Array:
     return elastic - jnp.sum(fm.mass[:, None] * fm.gravity[None, :] * x)
 
 
+def _line_energy(fm: FlexModel, x: jax.Array, g: jax.Array, t: jax.Array, dx: jax.Array):
+    """The energy along a line, E(x + a dx) - E(x) = a (c1 + a (c2 + a (c3 + a c4))), exactly.
+
+    The strains are quadratic in a, so the elastic energy is a quartic (gravity adds to c1). The
+    differences come without the cancellation of subtracting two energies, and one evaluation serves every
+    trial step length. ``g``, ``t``: edges and tensions at x (:func:`_edges`, :func:`_tension`); dx (nvert, 3).
+    Returns: (E(x), (4,) coefficients c1..c4), J and J/m^k.
+    """
+    dg = _edges(fm, dx)
+    s0 = jnp.sum(g * g, axis=-1) - fm.rest_sq
+    s1 = 2.0 * jnp.sum(g * dg, axis=-1)
+    s2 = jnp.sum(dg * dg, axis=-1)
+    k1 = jnp.einsum("tef,tf->te", fm.stiffness, s1)
+    k2 = jnp.einsum("tef,tf->te", fm.stiffness, s2)
+    weight = fm.mass[:, None] * fm.gravity[None, :]
+    e0 = 0.25 * jnp.sum(s0 * t) - jnp.sum(weight * x)
+    c1 = 0.5 * jnp.sum(s1 * t) - jnp.sum(weight * dx)
+    c2 = 0.25 * jnp.sum(s1 * k1) + 0.5 * jnp.sum(s2 * t)
+    c3 = 0.5 * jnp.sum(s1 * k2)
+    c4 = 0.25 * jnp.sum(s2 * k2)
+    return e0, jnp.stack([c1, c2, c3, c4])
+
+
 # --------------------------------------------------------------------------- the matrix H
 
 
@@ -350,21 +373,23 @@ def newton_step(
     factor = block_cholesky(diag + shift * jnp.eye(nb), upper)
 
     def one(x):
-        f = (elastic_force(fm, x) + gravity_force(fm))[free]
+        g = _edges(fm, x)
+        t = _tension(fm, g)
+        f = (_scatter_edges(fm, t[..., None] * g, x.shape[0]) + gravity_force(fm))[free]
         dx = block_solve(factor, f.reshape(nf, nb)).reshape(-1, 3)
         dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
         slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
         dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
-        e0 = energy(fm, x)
+        e0, coef = _line_energy(fm, x, g, t, jnp.zeros_like(x).at[free].set(dx))
         # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
         # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
         # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
         # round-off, and picking a longer one would undo the convergence.
         alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
         alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
-        trial = jax.vmap(lambda a: energy(fm, x.at[free].add(a * dx)))(alphas)
-        ok = trial <= e0 - 1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
-        best = jnp.argmin(jnp.where(ok, trial, jnp.inf))
+        drop = alphas * (coef[0] + alphas * (coef[1] + alphas * (coef[2] + alphas * coef[3])))
+        ok = drop <= -1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
+        best = jnp.argmin(jnp.where(ok, drop, jnp.inf))
         failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
         dx = alphas[best] * dx
         step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))

@@ -198,26 +198,30 @@ def _take(tree, idx):
 
 
 def _run_paths_fn(model: SceneModel):
-    """jit(vmap) of following one path of control steps (cached per model)."""
+    """jit of following a batch of paths of control steps (cached per model): starts (n,), quats (n, 4),
+    paths (n, L, 3) -> (final states (n,), any step rejected (n,)). The settles are packed by
+    :func:`mjx_dlo.sim.move_tcp_batch` (equal to vmap of :func:`mjx_dlo.sim.move_tcp`)."""
     key = ("paths", id(model))
     if key not in _RUNNERS:
-        def one(start, quat, path):
-            def body(s, target):
-                s = sim.move_tcp(model, s, target, quat)
+        def run(starts, quats, paths):
+            def body(s, targets):
+                s = sim.move_tcp_batch(model, s, targets, quats)
                 return s, s.rejected
-            s, rejected = jax.lax.scan(body, start, path)
-            return s, jnp.any(rejected)
+            s, rejected = jax.lax.scan(body, starts, jnp.swapaxes(paths, 0, 1))
+            return s, jnp.any(rejected, axis=0)
 
-        _RUNNERS[key] = jax.jit(jax.vmap(one))
+        _RUNNERS[key] = jax.jit(run)
     return _RUNNERS[key]
 
 
 def start_states(model: SceneModel, zetas: np.ndarray) -> sim.SimState:
-    """:func:`start_state` for several orientations (n, 2) at once (batched SimState)."""
+    """:func:`start_state` for several orientations (n, 2) at once (batched SimState); (n, 3) gripper angles
+    (a z angle too) are taken as well, by the same compiled program (zetas get a zero z angle)."""
     key = ("starts", id(model))
     if key not in _RUNNERS:
         _RUNNERS[key] = jax.jit(jax.vmap(lambda z: start_state(model, z)))
-    return _RUNNERS[key](jnp.asarray(zetas, jnp.float64))
+    z = jnp.asarray(zetas, jnp.float64).reshape(-1, np.shape(zetas)[-1])
+    return _RUNNERS[key](jnp.pad(z, ((0, 0), (0, 3 - z.shape[1]))))
 
 
 def generate(

@@ -136,6 +136,21 @@ def scene_xml(p: SceneParams, scene_path: Path | None = None) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+#: MJCF elements that only change how the scene looks: left out of the scene hash.
+VISUAL_ONLY = ("camera", "light", "visual")
+
+
+def physics_hash(xml: str) -> str:
+    """sha256 of a scene's MJCF without its cameras, lights and ``<visual>`` settings: what data files (goal
+    sets, checkpoints) made on a scene depend on. Moving a camera does not invalidate them."""
+    root = ET.fromstring(xml)
+    for parent in list(root.iter()):
+        for child in list(parent):
+            if child.tag in VISUAL_ONLY:
+                parent.remove(child)
+    return hashlib.sha256(ET.tostring(root, encoding="unicode").encode()).hexdigest()
+
+
 def _merge_sections(root: ET.Element) -> None:
     """Merge repeated top-level sections (worldbody, default, ...) that inlining several files produced."""
     seen: dict[str, ET.Element] = {}
@@ -355,7 +370,7 @@ def load(
         params=p,
         mj_model=m_held,
         vert_order=tuple(int(i) for i in order),
-        scene_hash=hashlib.sha256(xml.encode()).hexdigest(),
+        scene_hash=physics_hash(xml),
     )
 
 

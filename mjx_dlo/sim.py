@@ -16,10 +16,13 @@ branch the path leads it along (the side a compressed bar buckles to depends on 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh, PartitionSpec
 
 from mjx_dlo import flex, robot, scene
 from mjx_dlo.scene import SceneModel, SceneParams
@@ -146,28 +149,65 @@ def move_tcp(
       max_iter: Newton iteration budget per sub-step.
       chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
     """
-    fm = model.flex
+    path = _plan(model, state, pos, quat, max_substep, max_subrot, max_substeps, max_iter)
+    body = _newton_body(model, path, xtol, xtol_path, chord)
+    c = jax.lax.while_loop(lambda c: _active(path, c), body, _start(model, state, path))
+    return _finish(model, state, path, c)
+
+
+@struct.dataclass
+class _Path:
+    """One control step's joint-space path (per environment): IK result, joint ends, sub-step count."""
+
+    ik: robot.IKResult
+    q0: jax.Array
+    q1: jax.Array
+    n: jax.Array
+    budget: jax.Array
+
+
+def _plan(model, state, pos, quat, max_substep, max_subrot, max_substeps, max_iter) -> _Path:
     pos = jnp.asarray(pos, jnp.float64)
     quat = jnp.asarray(quat, jnp.float64)
     res = robot.ik(model.arm, state.q, pos, quat)
     n = jnp.where(res.ok, joint_path_substeps(model, state.q, res.q, max_substep, max_subrot, max_substeps), 0)
-    q0, q1 = state.q, res.q
+    return _Path(ik=res, q0=state.q, q1=res.q, n=n, budget=max_iter * n)
+
+
+def _pose_at(model, path: _Path, k):
+    return robot.tcp_pose(model.arm, path.q0 + k / jnp.maximum(path.n, 1) * (path.q1 - path.q0))
+
+
+# The Newton loop's carry: (sub-step k, x, previous equilibrium, iterations, shift, failed before).
+_Carry = tuple
+
+
+def _start(model: SceneModel, state: SimState, path: _Path) -> _Carry:
+    """The loop's first carry: the bar carried along with the gripper's first sub-step, weighted from 0 at
+    the clamp to 1 at the top (a predictor for the first equilibrium)."""
+    fm = model.flex
     weight = jnp.repeat(jnp.linspace(0.0, 1.0, fm.n_layers), fm.n_per)[:, None]
+    a, b = _pose_at(model, path, 0), _pose_at(model, path, 1)
+    moved = b[0] + (state.x - a[0]) @ (b[1] @ a[1].T).T
+    x_start = state.x + weight * (moved - state.x)
+    return (jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64), jnp.zeros((), bool))
 
-    def pose_at(k):
-        return robot.tcp_pose(model.arm, q0 + k / jnp.maximum(n, 1) * (q1 - q0))
 
-    def carry_down(x, a, b):
-        """Move the bar with the gripper's rigid motion a -> b, weighted along the bar."""
-        moved = b[0] + (x - a[0]) @ (b[1] @ a[1].T).T
-        return x + weight * (moved - x)
+def _active(path: _Path, c: _Carry) -> jax.Array:
+    """() bool: the environment's path is not finished and its iteration budget not spent."""
+    return (c[0] <= path.n) & (c[3] < path.budget)
 
-    def body(c):
+
+def _newton_body(model: SceneModel, path: _Path, xtol: float, xtol_path: float, chord: int):
+    """One Newton iteration of the flat loop over the path's sub-steps (carry -> carry)."""
+    fm = model.flex
+
+    def body(c: _Carry) -> _Carry:
         k, x, x_prev, it, shift, failed_before = c
-        p, r = pose_at(k)
+        p, r = _pose_at(model, path, k)
         x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift, chord)
-        conv = step <= jnp.where(k == n, xtol, xtol_path)
-        advance = conv & (k < n)
+        conv = step <= jnp.where(k == path.n, xtol, xtol_path)
+        advance = conv & (k < path.n)
         x_next = jnp.where(advance, 2.0 * x_new - x_prev, x_new)
         return (
             jnp.where(conv, k + 1, k),
@@ -178,23 +218,25 @@ def move_tcp(
             failed,
         )
 
-    x_start = carry_down(state.x, pose_at(0), pose_at(1))
-    init = (jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64), jnp.zeros((), bool))
-    budget = max_iter * n
-    k, x, _, iters, _, _ = jax.lax.while_loop(lambda c: (c[0] <= n) & (c[3] < budget), body, init)
-    conv = k > n
+    return body
 
+
+def _finish(model: SceneModel, state: SimState, path: _Path, c: _Carry) -> SimState:
+    fm = model.flex
+    res = path.ik
+    k, x, _, iters, _, _ = c
+    conv = k > path.n
     finite = jnp.all(jnp.isfinite(x))
     inside = jnp.max(jnp.abs(x - fm.x0)) < 5.0
     diverged = res.ok & ~(finite & inside)
     applied = res.ok & ~diverged & conv
     reason = jnp.where(res.ok, jnp.where(applied, 0, len(robot.REASONS)), res.reason).astype(jnp.int32)
-    p1, r1 = robot.tcp_pose(model.arm, q1)
+    p1, r1 = robot.tcp_pose(model.arm, path.q1)
     keep = lambda new, old: jnp.where(applied, new, old)  # noqa: E731
     return SimState(
         x=keep(x, state.x),
         v=jnp.zeros_like(state.v),
-        q=keep(q1, state.q),
+        q=keep(path.q1, state.q),
         tcp_pos=keep(p1, state.tcp_pos),
         tcp_quat=keep(mat_to_quat(r1), state.tcp_quat),
         rejected=~applied,
@@ -206,15 +248,63 @@ def move_tcp(
 
 
 def move_tcp_batch(
-    model: SceneModel, states: SimState, pos: jax.Array, quat: jax.Array, *, chunk: int = 64, **kwargs
+    model: SceneModel,
+    states: SimState,
+    pos: jax.Array,
+    quat: jax.Array,
+    *,
+    chunk: int = 64,
+    inner: int = 2,
+    max_substep: float = MAX_SUBSTEP,
+    max_subrot: float = MAX_SUBROT,
+    max_substeps: int = 64,
+    xtol: float = 1e-8,
+    xtol_path: float = 1e-5,
+    max_iter: int = 40,
+    chord: int = 1,
+    mesh: Mesh | None = None,
 ) -> SimState:
-    """:func:`move_tcp` for a batch (leading axis of ``states``, ``pos`` (n, 3), ``quat`` (n, 4)), run as
-    ``vmap`` over chunks of ``chunk`` environments and a loop across chunks (``jax.lax.map``).
+    """:func:`move_tcp` for a batch (leading axis of ``states``, ``pos`` (n, 3), ``quat`` (n, 4)), with the
+    Newton iterations of the environments still settling packed into chunks.
 
-    Equal to ``jax.vmap(move_tcp)`` but faster for large batches on a CPU: a chunk's Newton loop runs only
-    until the slowest of its own environments has converged, and a chunk's working set stays in cache.
+    Equal to ``jax.vmap(move_tcp)`` (each environment takes exactly its own iterations) but faster for
+    batches larger than ``chunk`` on a CPU: under plain ``vmap`` every environment pays for the iterations
+    of the slowest (a buckling bar can take 3-4 times the mean). Here each round picks the first ``chunk``
+    environments still iterating, runs ``inner`` Newton iterations on them (vmap, masked where finished)
+    and writes them back, so the batch costs about its total iterations, not its size times the maximum,
+    and a chunk's working set stays in cache. Arguments as :func:`move_tcp`.
+
+    ``mesh``: a 1-D device mesh to split the batch over (``jax.shard_map``): each device packs and settles
+    its own share with no communication. On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
+    makes N host devices, one thread each; XLA runs these small operations on one core per device.
     """
-    return jax.lax.map(lambda a: move_tcp(model, *a, **kwargs), (states, pos, quat), batch_size=chunk)
+    if mesh is not None and mesh.size > 1:
+        spec = PartitionSpec(mesh.axis_names[0])
+        local = functools.partial(
+            move_tcp_batch, model, chunk=chunk, inner=inner, max_substep=max_substep, max_subrot=max_subrot,
+            max_substeps=max_substeps, xtol=xtol, xtol_path=xtol_path, max_iter=max_iter, chord=chord)
+        return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)(
+            states, pos, quat)
+    n_env = states.x.shape[0]
+    path = jax.vmap(lambda s, p, q: _plan(model, s, p, q, max_substep, max_subrot, max_substeps, max_iter))(
+        states, pos, quat)
+    carry = jax.vmap(lambda s, pa: _start(model, s, pa))(states, path)
+    chunk = min(chunk, n_env)
+
+    def masked(pa, c):
+        new = _newton_body(model, pa, xtol, xtol_path, chord)(c)
+        on = _active(pa, c)
+        return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, c)
+
+    def round_(carry):
+        active = jax.vmap(_active)(path, carry)
+        idx = jnp.argsort(~active, stable=True)[:chunk].astype(jnp.int32)  # the first `chunk` active environments
+        sub_path, sub = jax.tree.map(lambda a: a[idx], (path, carry))
+        sub = jax.lax.fori_loop(0, inner, lambda _, c: jax.vmap(masked)(sub_path, c), sub)
+        return jax.tree.map(lambda a, b: a.at[idx].set(b), carry, sub)
+
+    carry = jax.lax.while_loop(lambda c: jnp.any(jax.vmap(_active)(path, c)), round_, carry)
+    return jax.vmap(lambda s, pa, c: _finish(model, s, pa, c))(states, path, carry)
 
 
 def step(model: SceneModel, state: SimState, q_next: jax.Array) -> SimState:

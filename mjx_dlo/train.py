@@ -50,7 +50,8 @@ from mjx_dlo.ddpg.networks import HIDDEN, Networks, make_networks
 
 MODES = ("position", "orientation", "ac3", "ac6")
 #: Config fields that may change between a checkpoint and its resumed run (they do not change the numbers).
-RESUMABLE = ("episodes", "log_every", "checkpoint_every", "keep_checkpoints", "eval", "devices", "goal_folder")
+RESUMABLE = ("episodes", "log_every", "checkpoint_every", "keep_checkpoints", "eval", "devices", "goal_folder",
+             "minutes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,10 +86,12 @@ class TrainConfig:
     log_every: int = 10  # vector steps per jitted chunk and progress report (a divisor of episode_length is used)
     checkpoint_every: int = 10  # episodes between checkpoints (0: only at the end)
     keep_checkpoints: int = 3  # newest checkpoints kept (0: all)
-    env_chunk: int | None = None  # step the envs in sequential chunks of this many (jax.lax.map; one device);
-    #                               None: one vmap over all. Same numbers, faster for the bar physics on a CPU.
+    env_chunk: int | None = None  # settle the envs' bars in packed chunks of this many (Env.step_batch; one
+    #                               device); None: one vmap over all. Same numbers, faster on a CPU.
     devices: int | None = None  # devices to shard across; None: all local devices
     eval: bool = False  # after training, run the deterministic policy once on every goal
+    minutes: float | None = None  # wall-clock budget of the training loop (compiling excluded): when it is spent
+    #                               this invocation saves a checkpoint and stops (resume=true continues)
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -184,11 +187,13 @@ def make_train_step(env, cfg: TrainConfig, chunk: int | None = None, mesh: Mesh 
     start_after = cfg.start_after if cfg.start_after is not None else cfg.batch_size * cfg.workers
     start_after = min(int(start_after), 2**31 - 1)  # compared with an int32 count (a larger value: never)
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
-    if cfg.env_chunk is not None and cfg.env_chunk < E and (mesh is None or mesh.size == 1):
-        # On a CPU each chunk's settle loop stops at its own slowest member (1.34x at 256 envs, benchmarks/train.py);
-        # not across devices, where the environment axis is sharded instead.
+    if cfg.env_chunk is not None and hasattr(env, "step_batch"):
+        # The settling environments' Newton iterations are packed into chunks (env.step_batch), on each device
+        # for its own share of the environments.
+        many = mesh if mesh is not None and mesh.size > 1 else None
+
         def vstep(states, actions):
-            return jax.lax.map(lambda sa: env.step(*sa), (states, actions), batch_size=cfg.env_chunk)
+            return env.step_batch(states, actions, chunk=cfg.env_chunk, mesh=many)
     f32 = jnp.float32
     batch_sharding = None
     if mesh is not None and cfg.batch_size % mesh.size == 0:
@@ -289,34 +294,17 @@ def make_train_step(env, cfg: TrainConfig, chunk: int | None = None, mesh: Mesh 
 
 def evaluate(env, act: Callable, *, steps: int | None = None, batch: int = 1024) -> dict:
     """Run the deterministic policy ``act(obs)`` once on every goal of ``env`` (``env.reset_to``) for
-    ``steps`` control steps (default the episode length), stopping each episode at its first ``done`` (the
-    paper's test). Returns success_rate, mean_error and std_error (``max_error`` at the stop), min_error, n."""
-    steps = int(steps or env.episode_length)
+    ``steps`` control steps (default the episode length), stopping each episode at the first step after which
+    it is ``done`` (the paper's test; :func:`mjx_dlo.evaluate.run_episodes`). Returns success_rate, mean_error
+    and std_error (``max_error`` at the stop), min_error, n."""
+    from mjx_dlo.evaluate import episodes, metrics
 
-    def one(goal_index):
-        s = env.reset_to(goal_index)
-
-        def body(carry, _):
-            s, stopped, err = carry
-            s = env.step(s, act(s.obs))
-            err = jnp.where(stopped, err, s.metrics["max_error"])
-            return (s, stopped | s.done, err), None
-
-        (s, stopped, err), _ = jax.lax.scan(body, (s, s.done, s.metrics["max_error"]), None, length=steps)
-        return stopped, err
-
-    run = jax.jit(jax.vmap(one))
-    n = len(env.goals)
-    succ, err = [], []
-    for i in range(0, n, batch):
-        idx = np.minimum(np.arange(i, i + batch), n - 1)
-        s, e = run(jnp.asarray(idx, jnp.int32))
-        take = min(batch, n - i)
-        succ.append(np.asarray(s)[:take])
-        err.append(np.asarray(e)[:take])
-    succ, err = np.concatenate(succ), np.concatenate(err)
-    return {"success_rate": float(np.mean(succ)), "mean_error": float(np.mean(err)), "std_error": float(np.std(err)),
-            "min_error": float(np.min(err)), "n": int(n)}
+    ep = episodes.run_episodes(env, lambda _, obs: act(obs), None, np.arange(len(env.goals)),
+                               steps=int(steps or env.episode_length), stop=env.delta, batch=batch)
+    final, success, _ = ep.outcome(env.delta, "reward")
+    s = metrics.summarize(final, success, scale=1.0)
+    return {"success_rate": s["sr"], "mean_error": s["ae"], "std_error": s["sigma"], "min_error": s["me"],
+            "n": s["n"]}
 
 
 # --------------------------------------------------------------------------- the loop
@@ -440,7 +428,7 @@ def train(
         ckpt.prune(folder, cfg.keep_checkpoints)
         return p
 
-    last_ckpt, interrupted = None, False
+    last_ckpt, interrupted, timed_out = None, False, False
     steps = int(state.steps)
     t_start = time.perf_counter()
     with _Interrupt() as stop:
@@ -458,6 +446,12 @@ def train(
                 raise FloatingPointError(f"training diverged at step {steps}: critic loss {m['critic_loss']}, actor "
                                          f"loss {m['actor_loss']} (last checkpoint: {last_ckpt})")
             ep_every = cfg.checkpoint_every * length
+            if cfg.minutes is not None and m["seconds"] >= 60.0 * cfg.minutes and steps < total:
+                timed_out = True
+                last_ckpt = save(state)
+                log(f"time budget of {cfg.minutes:g} min spent at step {steps} of {total}: "
+                    + (f"checkpoint {last_ckpt}" if last_ckpt else "no out folder"))
+                break
             if stop.flag:
                 interrupted = True
                 last_ckpt = save(state)
@@ -468,7 +462,8 @@ def train(
         else:
             last_ckpt = save(state) or last_ckpt
     summary = {"steps": steps, "episodes": steps / length, "seconds": time.perf_counter() - t_start,
-               "compile_s": compile_s, "interrupted": interrupted, "checkpoint": str(last_ckpt) if last_ckpt else None}
+               "compile_s": compile_s, "interrupted": interrupted, "timed_out": timed_out,
+               "checkpoint": str(last_ckpt) if last_ckpt else None}
     if cfg.eval and not interrupted and hasattr(env, "reset_to"):
         params = state.learner.actor
         summary["eval"] = evaluate(env, lambda o: prog.networks.act(params, o))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -206,6 +207,20 @@ def test_resume_equals_uninterrupted_run(tmp_path):
         T.train(cfg, env, out=tmp_path, log=quiet)
     longer, _ = T.train(T.TrainConfig(**{**PM, "episodes": 5}), env, out=tmp_path, resume=True, log=quiet)
     assert int(longer.steps) == 100
+
+
+def test_time_budget_checkpoints_and_resume_goes_on(tmp_path):
+    """minutes=...: when the budget is spent the run checkpoints and stops; resume=true finishes it, equal to
+    the run done in one go."""
+    env = PointMass()
+    cfg = T.TrainConfig(**{**PM, "episodes": 2})
+    whole, _ = T.train(cfg, env, log=quiet)
+    part, summary = T.train(dataclasses.replace(cfg, minutes=1e-9), env, out=tmp_path, log=quiet)
+    assert summary["timed_out"] and not summary["interrupted"] and 0 < int(part.steps) < int(whole.steps)
+    assert ckpt.checkpoints(tmp_path / "checkpoints")[-1].name == f"step-{int(part.steps):010d}"
+    resumed, summary = T.train(cfg, env, out=tmp_path, resume=True, log=quiet)
+    assert not summary["timed_out"] and int(resumed.steps) == int(whole.steps)
+    assert leaves_equal(resumed, whole)
 
 
 def test_checkpoint_errors_and_policy(tmp_path):

@@ -134,6 +134,18 @@ def test_determinism_and_vmap(envs):
     assert len(np.unique(np.asarray(sb.info["goal_index"]))) > 40  # goals are drawn from the whole set
 
 
+def test_step_batch_equals_vmap(envs):
+    """Env.step_batch (the packed settle of sim.move_tcp_batch) equals jax.vmap(env.step)."""
+    for mode in ("position", "ac6"):
+        env = envs[mode]
+        sb = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 48))
+        actions = jax.random.uniform(jax.random.PRNGKey(4), (48, env.action_size), minval=-1, maxval=1)
+        a = jax.jit(jax.vmap(env.step))(sb, actions)
+        b = jax.jit(lambda s, u, e=env: e.step_batch(s, u, chunk=16))(sb, actions)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), atol=1e-12)
+
+
 def test_commands_are_clipped_to_the_pose_box(envs):
     env = envs["ac3"]
     step = jax.jit(env.step)

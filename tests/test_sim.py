@@ -3,6 +3,12 @@ equilibria checked in MuJoCo's own forces, batching, rejection of bad commands, 
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -193,6 +199,19 @@ def test_vmap_1024_environments(model, move, batch_1024):
         np.testing.assert_allclose(np.asarray(out.q[i]), np.asarray(single.q), atol=1e-9)
 
 
+def test_move_tcp_batch_equals_vmap(model, batch_1024):
+    """move_tcp_batch packs the settling environments into chunks: each one still takes exactly its own
+    Newton iterations, so the result equals jax.vmap(move_tcp), iteration counts included."""
+    s0, pos, quat, out = batch_1024
+    n = 256
+    packed = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=32))(
+        batch(s0, n), jnp.asarray(pos[:n]), jnp.asarray(quat[:n]))
+    np.testing.assert_array_equal(np.asarray(packed.iterations), np.asarray(out.iterations[:n]))
+    assert len(np.unique(np.asarray(packed.iterations))) > 2  # the batch's members did take different counts
+    np.testing.assert_allclose(np.asarray(packed.x), np.asarray(out.x[:n]), atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(packed.rejected), np.asarray(out.rejected[:n]))
+
+
 def test_vmap_1024_equilibria_are_tight(batch_1024):
     """Every accepted control step ends in static equilibrium: net force below 1e-6 N on every vertex."""
     out = batch_1024[3]
@@ -318,3 +337,47 @@ def test_variants_settle_after_sideways_move(variants):
         assert not st.rejected and st.settled and st.warnings == 0, (kw, st.steps)
         diffs[str(kw)] = float(np.max(np.linalg.norm(ref.features(st) - np.asarray(sim.features(vm, out)), axis=-1)))
     assert all(v <= FEATURE_TOL for v in diffs.values()), diffs
+
+
+def test_scene_hash_ignores_cameras_only():
+    """Goal sets and checkpoints carry the scene hash: moving a camera keeps it, a physics change does not."""
+    xml = scene.scene_xml(scene.SceneParams().resolved())
+    assert '<camera name="front"' in xml
+    moved = xml.replace('<camera name="front" pos="', '<camera name="front" pos="1')
+    assert moved != xml and scene.physics_hash(moved) == scene.physics_hash(xml)
+    stiffer = scene.scene_xml(scene.SceneParams(young=3e6).resolved())
+    assert scene.physics_hash(stiffer) != scene.physics_hash(xml)
+    assert sim.load().scene_hash == scene.physics_hash(xml)
+
+
+TWO_DEVICES = """
+import json
+import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from mjx_dlo import sim
+model = sim.load()
+rng = np.random.default_rng(3)
+n = 16
+s0 = jax.vmap(lambda _: sim.init(model))(jnp.arange(n))
+pos = jnp.asarray(np.asarray(s0.tcp_pos) + rng.uniform(-0.04, 0.04, (n, 3)))
+quat = jnp.broadcast_to(jnp.array([0.0, 1.0, 0.0, 0.0]), (n, 4))
+mesh = Mesh(np.array(jax.devices()[:2]), ("env",))
+one = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=4))(s0, pos, quat)
+put = lambda a: jax.device_put(a, NamedSharding(mesh, PartitionSpec("env")))
+two = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=4, mesh=mesh))(put(s0), put(pos), put(quat))
+print(json.dumps({"devices": len(two.x.sharding.device_set), "iters": np.asarray(one.iterations).tolist(),
+                  "same_iters": bool(np.all(np.asarray(one.iterations) == np.asarray(two.iterations))),
+                  "diff": float(np.max(np.abs(np.asarray(one.x) - np.asarray(two.x))))}))
+"""
+
+
+def test_move_tcp_batch_over_two_devices():
+    """With a device mesh each device packs and settles its own share: the same result as one device."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PYTHONPATH": str(root)}
+    r = subprocess.run([sys.executable, "-c", TWO_DEVICES], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2 and out["same_iters"] and len(set(out["iters"])) > 1
+    assert out["diff"] < 1e-12, out

@@ -3,4 +3,4 @@
 mode: ac6
 episodes: 100
 episode_length: 300
-env_chunk: 64            # step the bars 64 at a time (1.3x faster on a CPU at 256 envs; ignored across devices)
+env_chunk: 64            # settle the bars in packed chunks of 64 (Env.step_batch: 1.5x at 256 envs on a CPU; not across devices)

@@ -1,0 +1,359 @@
+"""``python eval.py``: the paper's tables measured on our simulator (see :func:`main` and ``--help``)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mjx_dlo import rewards
+from mjx_dlo.evaluate import agents as agents_lib
+from mjx_dlo.evaluate import runs as runs_lib
+
+EXAMPLES = """examples:
+  python eval.py --compare ac3 ac6 multiac6 multiac6*      # Table II (newest runs in outputs/<agent>/)
+  python eval.py --rewards max mean sum dtw                # Table I: Agent_p trained with each reward
+  python eval.py --orientation                             # Table III: Agent_o alone
+  python eval.py --robustness                              # MultiAC6 on the paper's bar variants, zeta error
+  python eval.py --compare multiac6 --backend jax mujoco   # MuJoCo's C engine stepping the bar
+  python eval.py --compare multiac6 --runs position=outputs/position/RUN orientation=outputs/orientation/RUN
+  python eval.py --compare multiac6 multiac6* --goals-per-set 50 --report    # a quick look, into docs/RESULTS.md
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python eval.py", description="The paper's tables measured on our simulator.",
+                                 epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    what = ap.add_argument_group("what to evaluate")
+    what.add_argument("--compare", nargs="+", metavar="AGENT",
+                      help=f"Table II: agents among {', '.join(agents_lib.AGENTS)}")
+    what.add_argument("--rewards", nargs="+", metavar="REWARD",
+                      help=f"Table I: MultiAC6* with Agent_p trained with each reward ({', '.join(rewards.NAMES)})")
+    what.add_argument("--orientation", action="store_true", help="Table III: Agent_o alone (1 and 3 steps)")
+    what.add_argument("--robustness", action="store_true",
+                      help="MultiAC6 on the paper's bar variants without retraining; SR against the zeta error")
+    runs = ap.add_argument_group("trained runs")
+    runs.add_argument("--runs", nargs="+", metavar="SLOT=PATH", default=[],
+                      help="use these runs: slots position[:REWARD], orientation, ac3, ac6 (default: the newest "
+                           "matching run folder with a checkpoint under --outputs)")
+    runs.add_argument("--outputs", default="outputs", help="where run folders are looked for (default outputs)")
+    runs.add_argument("--train-missing", action="store_true", help="train missing runs with python train.py first")
+    runs.add_argument("--train-args", default="", help="extra train.py overrides for --train-missing, e.g. "
+                                                       "'num_envs=64 episodes=20'")
+    how = ap.add_argument_group("how")
+    how.add_argument("--backend", nargs="+", choices=agents_lib.BACKENDS, default=["jax"],
+                     help="engine stepping the bar: jax (training's) and / or mujoco (MuJoCo's C engine)")
+    how.add_argument("--goals-per-set", type=int, metavar="N", help="evaluate N goals of each set (default all)")
+    how.add_argument("--n-per-zeta", type=int, default=125, help="goals per orientation of generated sets (x 8)")
+    how.add_argument("--goal-seed", type=int, default=0, help="seed of the generated goal sets")
+    how.add_argument("--goal-folder", help="goal-set cache folder (default $MJX_DLO_CACHE/goals)")
+    how.add_argument("--sets", nargs="+", choices=agents_lib.SET_NAMES, default=list(agents_lib.SET_NAMES))
+    how.add_argument("--steps", type=int, default=30, help="control steps per test episode (the paper: 30)")
+    how.add_argument("--deltas", nargs="+", type=float, default=[5.0, 3.0], help="success thresholds, cm")
+    how.add_argument("--success", choices=("max", "reward"), default="max",
+                     help="success metric: max (the paper: largest feature-point error) or reward (the authors' "
+                          "code: the agent's reward metric)")
+    how.add_argument("--ac-sets", choices=("paper", "flat"), default="paper",
+                     help="AC3 / AC6 test sets: paper (the MultiAC6 sets) or flat (zeta = 0, the authors' code)")
+    how.add_argument("--variants", nargs="+", metavar="BAR", help="robustness bars, e.g. M1-0.8 M5 (default all)")
+    how.add_argument("--robust-set", choices=agents_lib.SET_NAMES, default="seen", help="robustness test set")
+    how.add_argument("--robust-n-per-zeta", type=int, default=3, help="goals per orientation on each bar variant")
+    how.add_argument("--zeta-errors", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0],
+                     help="zeta errors (degrees) of the SR-against-zeta-error sweep")
+    how.add_argument("--mujoco-timestep", type=float, default=0.5, help="MuJoCo C engine timestep, s")
+    how.add_argument("--batch", type=int, default=256, help="episodes per jitted call")
+    how.add_argument("--chunk", type=int, default=64, help="bars settled at once within a batch (env.step_batch)")
+    out = ap.add_argument_group("output")
+    out.add_argument("--out", help="output folder (default outputs/eval/<date-time>)")
+    out.add_argument("--report", nargs="?", const="docs/RESULTS.md", metavar="PATH",
+                     help="write the tables, figures and the paper's numbers into PATH (default docs/RESULTS.md)")
+    out.add_argument("--no-pictures", action="store_true", help="skip the episode frame strip / video / 3D plot")
+    out.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return ap
+
+
+def needed_slots(args) -> list[str]:
+    """The trained runs the requested tables need."""
+    slots = []
+    for a in args.compare or []:
+        slots += agents_lib.NEEDS[a]
+    slots += [f"position:{r}" for r in args.rewards or []]
+    if args.orientation:
+        slots.append("orientation")
+    if args.robustness:
+        slots += agents_lib.NEEDS["multiac6"]
+    return list(dict.fromkeys(slots))
+
+
+def check_args(ap: argparse.ArgumentParser, args) -> None:
+    if not (args.compare or args.rewards or args.orientation or args.robustness):
+        ap.error("nothing to evaluate: pass --compare, --rewards, --orientation and / or --robustness")
+    for a in args.compare or []:
+        if a not in agents_lib.AGENTS:
+            ap.error(f"unknown agent {a!r} for --compare; choose from {', '.join(agents_lib.AGENTS)}")
+    for r in args.rewards or []:
+        if r not in rewards.NAMES:
+            ap.error(f"unknown reward {r!r} for --rewards; choose from {', '.join(rewards.NAMES)}")
+    if args.goals_per_set is not None and args.goals_per_set < 1:
+        ap.error("--goals-per-set must be positive")
+    if min(args.n_per_zeta, args.robust_n_per_zeta, args.steps, args.batch, args.chunk) < 1:
+        ap.error("--n-per-zeta, --robust-n-per-zeta, --steps, --batch and --chunk must be positive")
+    if min(args.deltas) <= 0:
+        ap.error("--deltas must be positive (cm)")
+
+
+def enable_compile_cache() -> None:
+    """JAX's persistent compilation cache ($JAX_COMPILATION_CACHE_DIR, default $MJX_DLO_CACHE/jax), as train.py."""
+    import jax
+
+    from mjx_dlo import goals
+
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        jax.config.update("jax_compilation_cache_dir", str(goals.cache_dir() / "jax"))
+
+
+class Run:
+    """One ``eval.py`` invocation: the loaded runs, the scene's test suite, the tables made."""
+
+    def __init__(self, args, argv: list[str]):
+        from mjx_dlo import sim
+
+        self.args, self.argv = args, argv
+        self.command = shlex.join(["python", "eval.py", *argv])
+        self.progress = not args.no_progress
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        self.out = Path(args.out) if args.out else Path("outputs") / "eval" / stamp
+        self.trained: dict = {}
+        self.tables: list = []
+        self.pictures: dict = {}
+        self.notes: list[str] = []
+        self.chained: list = []
+        self.model = sim.load()
+        self.suite = self._suite(self.model, args.n_per_zeta, args.sets)
+        self.opts = {b: agents_lib.Options(steps=args.steps, stop=min(args.deltas) / 100.0, backend=b,
+                                           mujoco_timestep=args.mujoco_timestep, ac_sets=args.ac_sets,
+                                           batch=args.batch, chunk=args.chunk, progress=self.progress)
+                     for b in args.backend}
+
+    def _suite(self, model, n_per_zeta, sets):
+        a = self.args
+        return agents_lib.Suite(model, n_per_zeta=n_per_zeta, goals_per_set=a.goals_per_set, seed=a.goal_seed,
+                                folder=a.goal_folder, sets=sets, progress=self.progress)
+
+    def log(self, msg: str) -> None:
+        print(msg, flush=True)
+
+    # ------------------------------------------------------------------ tables
+    def compare(self) -> None:
+        from mjx_dlo.evaluate import tables
+
+        results = {}
+        # the pictures show one episode of the first of these agents evaluated on the JAX engine
+        shown = next(a for a in ("multiac6", "multiac6*", "ac6", "ac3") if a in self.args.compare)
+        for agent in self.args.compare:
+            for b, opts in self.opts.items():
+                keep = agent == shown and b == "jax" and not self.args.no_pictures
+                eps = agents_lib.run_agent(agent, self.trained, self.suite, opts=opts, keep_first=keep)
+                results[(agent, b)] = eps
+                if keep:
+                    self._keep_picture(agent, eps)
+                if agent == "multiac6" and b == "jax":
+                    self.chained += list(eps.values())
+        notes = [self._subsample_note(self.suite)]
+        if "mujoco" in self.opts:
+            notes.append(f"mujoco: MuJoCo's C engine (timestep {self.args.mujoco_timestep:g} s, settled until the "
+                         "fastest vertex moves slower than 1e-4 m/s) stepping the bar; policies trained on the JAX "
+                         "engine; episode starts settled on MuJoCo.")
+        t = tables.compare_table(results, self.args.deltas, self.args.success, self.args.ac_sets, notes)
+        self._emit(t, lambda p: tables.sr_bars(t.rows, tables.agent_label, lambda r: r["agent"], p, t.title))
+
+    def rewards(self) -> None:
+        from mjx_dlo.evaluate import tables
+
+        opts = self.opts.get("jax") or next(iter(self.opts.values()))
+        results = {r: agents_lib.run_agent("multiac6*", self.trained, self.suite, opts=opts,
+                                           position_slot=f"position:{r}") for r in self.args.rewards}
+        t = tables.rewards_table(results, self.args.deltas, self.args.success, [self._subsample_note(self.suite)])
+        self._emit(t, lambda p: tables.sr_bars(t.rows, tables.reward_label, lambda r: r["reward"], p, t.title))
+
+    def orientation(self) -> None:
+        from mjx_dlo.evaluate import paper, tables
+        from mjx_dlo.evaluate.episodes import run_episodes
+
+        o = self.trained["orientation"]
+        one_shot = bool(o.config.get("one_shot", False))
+        env = self.suite.env("orientation", one_shot=one_shot)
+        _, index = self.suite.goals("zeta")
+        idx = np.concatenate([index[s] for s in self.suite.sets])
+        ep = run_episodes(env, o.policy.networks.act, o.policy.params, idx, steps=max(paper.ORIENTATION_STEPS),
+                          stop=float(np.deg2rad(min(paper.ORIENTATION_DEGREES))), batch=self.args.batch,
+                          progress=self.progress, desc="Agent_o")
+        eps, start = {}, 0
+        for s in self.suite.sets:
+            eps[s] = ep.take(np.arange(start, start + len(index[s])))
+            start += len(index[s])
+        t = tables.orientation_table(eps, one_shot, [self._subsample_note(self.suite, episodes=False)])
+        self._emit(t, lambda p: tables.orientation_bars(t.rows, p))
+
+    def robustness(self) -> None:
+        from mjx_dlo.evaluate import robustness, tables
+
+        a = self.args
+        opts = self.opts.get("jax") or next(iter(self.opts.values()))
+        delta = max(a.deltas)
+        results = []
+        for v in [robustness.TRAINING_BAR, *robustness.select(a.variants)]:
+            self.log(f"robustness: bar {v.key} ({v.young_mpa:g} MPa, {v.length:g} m, width {100 * v.width:.2f} cm)")
+            model = self.model if v is robustness.TRAINING_BAR else v.model()
+            suite = self._suite(model, a.robust_n_per_zeta, (a.robust_set,))
+            eps = agents_lib.run_agent("multiac6", self.trained, suite, opts=opts)[a.robust_set]
+            if v is robustness.TRAINING_BAR:
+                self.chained.append(eps)
+                trained_bar = suite
+            results.append((v.fields(), eps))
+        notes = [f"{a.robust_set} goals, {a.robust_n_per_zeta} per orientation, generated on each bar"
+                 + (f", {a.goals_per_set} evaluated" if a.goals_per_set else "") + ".",
+                 f"M5 (a cylinder of 6.5 cm diameter) is simulated as a square section of equal area, side "
+                 f"{100 * robustness.M5_SQUARE_WIDTH:.2f} cm: the scene's bar is a grid of square section."]
+        t = tables.robustness_table(results, delta, a.success, notes)
+        self._emit(t, lambda p: tables.robustness_bars(t.rows, p))
+        # success rate against the error of zeta (the paper's last figure), on the training bar's robustness goals
+        sweep = []
+        for err in a.zeta_errors:
+            eps = agents_lib.run_agent("multiac6*", self.trained, trained_bar, opts=opts,
+                                       theta_fn=agents_lib.perturbed_zeta(float(np.deg2rad(err)), seed=a.goal_seed))
+            sweep.append((err, eps[a.robust_set]))
+        z = tables.zeta_error_table(sweep, self.chained, delta, a.success, notes=[self._subsample_note(trained_bar)])
+        self._emit(z, lambda p: tables.zeta_error_plot(z.rows, p))
+
+    # ------------------------------------------------------------------ output
+    def _subsample_note(self, suite, episodes: bool = True) -> str:
+        _, index = suite.goals("zeta")
+        n = {s: len(i) for s, i in index.items()}
+        text = (f"Goals: {', '.join(f'{s} {k}' for s, k in n.items())} evaluated per set (of "
+                f"{8 * suite.n_per_zeta} generated, seed {suite.seed})")
+        if not episodes:
+            return text + "."
+        crit = "max error (the paper)" if self.args.success == "max" else "agent's reward metric (the authors' code)"
+        return text + f"; up to {self.args.steps} steps, break on done; success on the {crit}."
+
+    def _emit(self, table, figure) -> None:
+        files = table.write(self.out, figure)
+        self.tables.append(table)
+        print("\n" + table.text(), flush=True)
+        print("  -> " + ", ".join(str(f) for f in files.values()), flush=True)
+
+    def _keep_picture(self, agent: str, eps: dict) -> None:
+        for s, ep in eps.items():
+            if ep.states:
+                g, states = next(iter(ep.states.items()))
+                self.pictures.update(keep=(agent, s, g, states))
+                return
+
+    def write_pictures(self) -> dict:
+        """One episode's frame strip (and video) and a 3D plot of its final bar, feature points and goal."""
+        if "keep" not in self.pictures:
+            return {}
+        import jax
+        import jax.numpy as jnp
+
+        agent, set_name, g, states = self.pictures["keep"]
+        try:
+            from mjx_dlo import viz
+        except ImportError as e:
+            self.notes.append(f"no pictures: mjx_dlo.viz is not available ({e})")
+            self.log(self.notes[-1])
+            return {}
+        from mjx_dlo import sim
+        from mjx_dlo.evaluate import tables
+
+        goal = np.asarray(self.suite.goals("zeta")[0].points[g])
+        states = jax.tree.map(jnp.asarray, states)
+        final = jax.tree.map(lambda a: a[-1], states)
+        err = float(np.max(np.linalg.norm(np.asarray(sim.features(self.model, final)) - goal, axis=-1)))
+        title = f"{tables.AGENT_TITLES[agent]} on {set_name} goal {g}: max error {100 * err:.1f} cm"
+        out = {}
+        try:
+            frames = viz.render_frames(self.model, states, goal_points=goal)
+            viz.save_frame_strip(frames, self.out / "episode_strip.png")
+            out["strip"] = self.out / "episode_strip.png"
+            out["video"] = viz.save_video(frames, self.out / "episode.mp4")
+        except (RuntimeError, OSError, ValueError) as e:
+            self.notes.append(f"no rendered frames: {e}")
+            self.log(self.notes[-1])
+        try:
+            out["bar3d"] = viz.plot_bar_3d(self.model, final, goal, self.out / "episode_bar3d.png", title=title)
+        except (RuntimeError, OSError, ValueError) as e:
+            self.notes.append(f"no 3D plot: {e}")
+            self.log(self.notes[-1])
+        out["caption"] = f"{title}, {len(np.asarray(states.x))} states"
+        self.pictures.update(out)
+        print("  -> " + ", ".join(str(v) for k, v in out.items() if k != "caption"), flush=True)
+        return out
+
+    def write_report(self, path: str | Path) -> Path:
+        from mjx_dlo.evaluate import report
+
+        path = Path(path)
+        runs = [t.describe() for t in self.trained.values()]
+        sections = {}
+        for t in self.tables:
+            figs = {t.title: t.files.get("png")}
+            if t.name == "compare" and self.pictures.get("caption"):
+                figs[f"frames: {self.pictures['caption']}"] = self.pictures.get("strip")
+                figs[f"3D: {self.pictures['caption']}"] = self.pictures.get("bar3d")
+            body = t.text() + "".join(f"\n- {n}" for n in self.notes)
+            sections[t.name] = report.section(t.name, body, self.command, runs, figs, path)
+        return report.update(path, sections)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the evaluation CLI; returns the exit status (0 ok, 2 bad input / missing or corrupt run)."""
+    from mjx_dlo.ddpg import CheckpointError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    check_args(ap, args)
+    try:
+        from mjx_dlo.evaluate import robustness
+
+        if args.robustness:
+            robustness.select(args.variants)
+        slots = needed_slots(args)
+        given = runs_lib.parse_runs(args.runs)
+        train_args = shlex.split(args.train_args)
+        try:
+            paths = runs_lib.locate(slots, given, args.outputs, train_args)
+        except runs_lib.MissingRun as e:
+            if not args.train_missing:
+                raise
+            runs_lib.train_missing(e.slots, args.outputs, train_args)
+            paths = runs_lib.locate(slots, given, args.outputs, train_args)
+        trained = {s: runs_lib.load(s, p) for s, p in paths.items()}
+    except (runs_lib.MissingRun, CheckpointError, FileNotFoundError, ValueError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for t in trained.values():
+        print(t.describe())
+    run = Run(args, argv)
+    run.trained = trained
+    if args.compare:
+        run.compare()
+    if args.rewards:
+        run.rewards()
+    if args.orientation:
+        run.orientation()
+    if args.robustness:
+        run.robustness()
+    if not args.no_pictures:
+        run.write_pictures()
+    if args.report:
+        print(f"report: {run.write_report(args.report)}")
+    print(f"results in {run.out}")
+    return 0

@@ -1,0 +1,245 @@
+"""The evaluation (mjx_dlo.evaluate, eval.py): metrics against hand-computed values, run discovery, and the CLI
+end to end on tiny quickly-trained agents (JAX and MuJoCo backends)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import mjx_dlo
+from mjx_dlo import boxes, goals, sim
+from mjx_dlo import train as T
+from mjx_dlo.ddpg import checkpoint as ckpt
+from mjx_dlo.evaluate import cli, metrics, paper, robustness, runs
+from mjx_dlo.evaluate.episodes import Episodes, subsample
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compile_cache(request):
+    """JAX's persistent compilation cache in .pytest_cache: the training and the evaluation programs (and the
+    episode starts, compiled by both) are built once."""
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    folder, old = str(request.config.cache.mkdir("jax-compile")), jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", folder)
+    cc.reset_cache()
+    yield folder
+    jax.config.update("jax_compilation_cache_dir", old)
+    cc.reset_cache()
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def test_metrics_equal_hand_computed_values():
+    nan = np.nan
+    # max error (m) after each step of 4 episodes of T = 3 steps; column 0 is the reset (never checked)
+    err = np.array([
+        [0.01, 0.08, 0.04, 0.02],   # below 5 cm after step 2, below 3 cm after step 3
+        [0.09, 0.07, 0.06, 0.055],  # never below 5 cm: final error at step 3
+        [0.20, 0.025, nan, nan],    # below 3 cm after step 1; stopped there (not recorded afterwards)
+        [0.06, 0.05, 0.049, 0.01],  # 0.05 is not below 5 cm: stops at step 2 for 5 cm, at step 3 for 3 cm
+    ])
+    final5, ok5, k5 = metrics.final_errors(err, err, 0.05)
+    np.testing.assert_array_equal(k5, [2, 3, 1, 2])
+    np.testing.assert_allclose(final5, [0.04, 0.055, 0.025, 0.049])
+    np.testing.assert_array_equal(ok5, [True, False, True, True])
+    final3, ok3, k3 = metrics.final_errors(err, err, 0.03)
+    np.testing.assert_array_equal(k3, [3, 3, 1, 3])
+    np.testing.assert_allclose(final3, [0.02, 0.055, 0.025, 0.01])
+    s = metrics.summarize(final5, ok5)  # cm
+    assert s["sr"] == pytest.approx(0.75) and s["n"] == 4
+    assert s["ae"] == pytest.approx((4.0 + 5.5 + 2.5 + 4.9) / 4)
+    mean = (4.0 + 5.5 + 2.5 + 4.9) / 4
+    assert s["sigma"] == pytest.approx(math.sqrt(sum((x - mean) ** 2 for x in (4.0, 5.5, 2.5, 4.9)) / 4))
+    assert s["me"] == pytest.approx(2.5)
+    assert metrics.sr([True, False, False, False]) == 0.25
+    # success judged on another metric (the agent's reward) while the max error is reported
+    crit = np.array([[1.0, 0.04, 0.01], [1.0, 0.2, 0.2]])
+    rep = np.array([[1.0, 0.06, 0.02], [1.0, 0.3, 0.1]])
+    final, ok, k = metrics.final_errors(crit, rep, 0.05)
+    np.testing.assert_array_equal(k, [1, 2])
+    np.testing.assert_allclose(final, [0.06, 0.1])
+    np.testing.assert_array_equal(ok, [True, False])
+    ep = Episodes(np.arange(2), crit.astype(np.float32), rep.astype(np.float32), np.zeros((2, 3, 3)), np.zeros(2),
+                  np.zeros(2))
+    assert ep.summary(0.05, "reward")["ae"] == pytest.approx((6 + 10) / 2)  # stops at step 1 on the reward metric
+    assert ep.summary(0.05, "max")["ae"] == pytest.approx((2 + 10) / 2)  # at step 2 on the max error
+    with pytest.raises(ValueError, match="criterion"):
+        ep.criterion("l2")
+    np.testing.assert_array_equal(subsample(1000, 4), [0, 333, 666, 999])
+
+
+def test_paper_numbers_and_bar_variants():
+    assert paper.table_ii("multiac6", 5, "large") == (0.96, 3.99, 3.86, 0.99)
+    assert paper.table_ii("multiac6*", 3, "seen") == paper.table_i("max", 3, "seen", 100) == (0.99, 2.01, 0.64, 0.67)
+    assert paper.table_i("dtw", 5, "unseen", 80) == paper.table_i("sum", 5, "unseen", 80)
+    assert paper.table_ii("ac3", 5, "nowhere") is None
+    variants = robustness.select()
+    assert [v.key for v in variants] == ["M1-0.8", "M1-1", "M1-1.2", "M2-0.8", "M3-1", "M4-1", "M5-1.2"]
+    m5 = robustness.select(["M5"])[0]
+    assert m5.width ** 2 == pytest.approx(math.pi * 0.0325 ** 2)  # the cylinder's area
+    assert m5.mass / m5.length == pytest.approx(0.2 / 1.03 * (m5.width / 0.05) ** 2)  # the training bar's density
+    assert sum(v.paper_successes for v in variants) / sum(v.paper_n for v in variants) == pytest.approx(
+        paper.ROBUSTNESS_OVERALL, abs=0.01)
+    with pytest.raises(ValueError, match="unknown bar variant"):
+        robustness.select(["M9"])
+
+
+# --------------------------------------------------------------------------- runs
+
+
+def _fake_run(root: Path, mode: str, name: str, reward: str = "max") -> Path:
+    """A run folder with a checkpoint's meta.json only (enough for finding runs)."""
+    folder = root / mode / name / "checkpoints" / "step-0000000001"
+    folder.mkdir(parents=True)
+    meta = {"format": ckpt.FORMAT, "version": ckpt.VERSION, "env": {"mode": mode}, "config": {"reward": reward}}
+    (folder / ckpt.META).write_text(json.dumps(meta))
+    return root / mode / name
+
+
+def test_runs_are_found_by_saved_config(tmp_path):
+    old = _fake_run(tmp_path, "position", "a", "max")
+    mean = _fake_run(tmp_path, "position", "b", "mean")
+    new = _fake_run(tmp_path, "position", "c", "max")
+    t = (new / "checkpoints" / "step-0000000001" / ckpt.META).stat().st_mtime
+    import os
+
+    os.utime(old / "checkpoints" / "step-0000000001" / ckpt.META, (t - 100, t - 100))
+    assert runs.find_run(tmp_path, "position") == new
+    assert runs.find_run(tmp_path, "position:mean") == mean
+    assert runs.find_run(tmp_path, "position:dtw") is None
+    with pytest.raises(runs.MissingRun) as e:
+        runs.locate(["position:max", "position:dtw", "orientation"], {}, tmp_path)
+    msg = str(e.value)
+    assert "python train.py agent=position reward=dtw" in msg
+    assert "python train.py agent=orientation one_shot=true" in msg
+    assert e.value.slots == ["position:dtw", "orientation"]
+    assert runs.locate(["position"], {"position:max": old}, tmp_path) == {"position:max": old}
+    with pytest.raises(ValueError, match="unknown run slot"):
+        runs.parse_runs(["walker=x"])
+    with pytest.raises(FileNotFoundError):
+        runs.parse_runs([f"position={tmp_path / 'nope'}"])
+
+
+# --------------------------------------------------------------------------- the CLI end to end
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory, model):
+    """Tiny goal sets (8 goals each: random shapes near the bar at rest, one per orientation) in a temporary
+    cache, and tiny agents trained for a few steps: Agent_p (position) and a one-shot Agent_o."""
+    root = tmp_path_factory.mktemp("eval")
+    cache = root / "cache"
+    rng = np.random.default_rng(0)
+    rest = np.asarray(sim.features(model, sim.init(model)))
+    for name in ("seen", "unseen", "large"):
+        pts = rest[None] + rng.normal(0.0, 0.03, (8, 4, 3))
+        goals.save(goals.set_path(name, model, 0, 1, "paths", cache / "goals"), goals.goal_set(pts, boxes.ZETAS),
+                   model, {"test": True})
+    seen = goals.load(goals.set_path("seen", model, 0, 1, "paths", cache / "goals"), model)
+    for mode in ("orientation", "position"):
+        env = mjx_dlo.make(mode, goals=seen, model=model, one_shot=mode == "orientation", episode_length=2)
+        cfg = T.TrainConfig(mode=mode, num_envs=2, episodes=2, batch_size=4, hidden=(16, 16), log_every=2,
+                            checkpoint_every=0, one_shot=mode == "orientation", n_per_zeta=1)
+        T.train(cfg, env, out=root / "outputs" / mode / "20260101-000000-s0", log=lambda *_: None)
+    return root
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.filterwarnings("ignore:os.fork")  # imageio-ffmpeg's encoder subprocess for the episode video
+def test_compare_end_to_end(workspace, monkeypatch, capsys):
+    monkeypatch.setenv("MJX_DLO_CACHE", str(workspace / "cache"))
+    out, report = workspace / "eval", workspace / "docs" / "RESULTS.md"
+    argv = ["--compare", "multiac6", "multiac6*", "--orientation", "--backend", "jax", "mujoco", "--outputs",
+            str(workspace / "outputs"), "--goals-per-set", "2", "--n-per-zeta", "1", "--steps", "2", "--out",
+            str(out), "--report", str(report), "--no-progress"]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "Table II" in printed and "Table III" in printed
+    for name in ("compare", "orientation"):
+        for ext in ("csv", "md", "png"):
+            assert (out / f"{name}.{ext}").stat().st_size > 0, (name, ext)
+    rows = read_csv(out / "compare.csv")
+    ours = {(r["agent"], r["backend"], r["set"], r["delta_cm"]): r for r in rows if r["source"] == "ours"}
+    assert len(ours) == 2 * 2 * 3 * 2 and all(int(r["n"]) == 2 for r in ours.values())
+    for (agent, backend, s, d), r in ours.items():
+        sr, ae, me = float(r["sr"]), float(r["ae"]), float(r["me"])
+        assert 0.0 <= sr <= 1.0 and 0.0 < me <= ae
+        if backend == "mujoco":  # the C engine stepping the same episodes agrees with the JAX engine
+            j = ours[(agent, "jax", s, d)]
+            assert abs(ae - float(j["ae"])) < 0.2 and float(r["sr"]) == float(j["sr"]), (r, j)
+    paper_rows = [r for r in rows if r["source"] == "paper"]
+    assert {(r["agent"], r["set"], r["delta_cm"]) for r in paper_rows} == {
+        (a, s, d) for a in ("multiac6", "multiac6*") for s in ("seen", "unseen", "large") for d in ("5.0", "3.0")}
+    seen5 = next(r for r in paper_rows if (r["agent"], r["set"], r["delta_cm"]) == ("multiac6", "seen", "5.0"))
+    assert float(seen5["ae"]) == 3.02
+    o = read_csv(out / "orientation.csv")
+    assert {r["set"] for r in o} == {"seen", "unseen", "large"}
+    for r in o:
+        assert float(r["sr_1step_1deg"]) <= float(r["sr_1step_3deg"]) <= float(r["sr_3step_3deg"]) + (
+            r["source"] == "paper")
+    text = report.read_text()
+    for name in ("compare", "orientation"):
+        assert f"<!-- eval:{name} -->" in text and f"<!-- /eval:{name} -->" in text
+    assert "Command: `python eval.py --compare multiac6 'multiac6*'" in text and "| MultiAC6 (paper) | 5 |" in text
+    assert (report.parent / "figures" / "eval" / "compare.png").is_file()
+    try:
+        import mjx_dlo.viz  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        assert (out / "episode_strip.png").is_file() and (out / "episode_bar3d.png").is_file()
+        assert "figures/eval/episode_strip.png" in text
+    # a second run with another table keeps the first run's sections in the report
+    assert cli.main(["--orientation", "--outputs", str(workspace / "outputs"), "--goals-per-set", "1",
+                     "--n-per-zeta", "1", "--out", str(workspace / "eval2"), "--report", str(report),
+                     "--no-progress"]) == 0
+    assert "<!-- eval:compare -->" in report.read_text() and report.read_text().count("<!-- eval:orientation -->") == 1
+
+
+def test_bad_input_gives_clear_errors(workspace, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--compare", "ac9"])
+    assert e.value.code == 2 and "unknown agent 'ac9'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main([])
+    assert "nothing to evaluate" in capsys.readouterr().err
+    # a corrupt checkpoint
+    run = tmp_path / "broken"
+    src = ckpt.resolve(workspace / "outputs" / "position" / "20260101-000000-s0")
+    dst = run / "checkpoints" / src.name
+    dst.mkdir(parents=True)
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    (dst / ckpt.POLICY).write_bytes(b"not msgpack")
+    assert cli.main(["--compare", "multiac6*", "--runs", f"position={run}"]) == 2
+    err = capsys.readouterr().err
+    assert "corrupt" in err and "policy.msgpack" in err
+    # a run trained with another reward in a reward's slot
+    assert cli.main(["--rewards", "mean", "--runs", f"position:mean={src.parents[1]}"]) == 2
+    assert "trained with reward 'max'" in capsys.readouterr().err
+
+
+def test_missing_checkpoint_names_the_training_command(tmp_path):
+    """``python eval.py`` itself (a subprocess): no run -> exit 2 and the exact train.py commands."""
+    r = subprocess.run([sys.executable, "eval.py", "--compare", "ac6", "multiac6", "--outputs", str(tmp_path)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    for cmd in ("python train.py agent=ac6", "python train.py agent=position\n",
+                "python train.py agent=orientation one_shot=true", "--train-missing"):
+        assert cmd in r.stderr, r.stderr
