@@ -194,22 +194,23 @@ def test_compare_end_to_end(workspace, monkeypatch, capsys):
         assert float(r["sr_1step_1deg"]) <= float(r["sr_1step_3deg"]) <= float(r["sr_3step_3deg"]) + (
             r["source"] == "paper")
     text = report.read_text()
-    for name in ("compare", "orientation"):
+    for name in ("compare-jax-mujoco", "orientation"):  # both engines: a section apart from the JAX-only table
         assert f"<!-- eval:{name} -->" in text and f"<!-- /eval:{name} -->" in text
     assert "Command: `python eval.py --compare multiac6 'multiac6*'" in text and "| MultiAC6 (paper) | 5 |" in text
-    assert (report.parent / "figures" / "eval" / "compare.png").is_file()
+    assert (report.parent / "figures" / "eval" / "compare-jax-mujoco-compare.png").is_file()
     try:
         import mjx_dlo.viz  # noqa: F401
     except ImportError:
         pass
     else:
         assert (out / "episode_strip.png").is_file() and (out / "episode_bar3d.png").is_file()
-        assert "figures/eval/episode_strip.png" in text
+        assert "figures/eval/compare-jax-mujoco-episode_strip.png" in text
     # a second run with another table keeps the first run's sections in the report
     assert cli.main(["--orientation", "--outputs", str(workspace / "outputs"), "--goals-per-set", "1",
                      "--n-per-zeta", "1", "--out", str(workspace / "eval2"), "--report", str(report),
                      "--no-progress"]) == 0
-    assert "<!-- eval:compare -->" in report.read_text() and report.read_text().count("<!-- eval:orientation -->") == 1
+    assert "<!-- eval:compare-jax-mujoco -->" in report.read_text()
+    assert report.read_text().count("<!-- eval:orientation -->") == 1
 
 
 def test_bad_input_gives_clear_errors(workspace, tmp_path, capsys):
@@ -243,3 +244,13 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
     for cmd in ("python train.py agent=ac6", "python train.py agent=position\n",
                 "python train.py agent=orientation one_shot=true", "--train-missing"):
         assert cmd in r.stderr, r.stderr
+
+
+def test_report_sections_per_engine():
+    """A comparison on MuJoCo's C engine gets its own report section: it does not replace the JAX table."""
+    from types import SimpleNamespace
+
+    run = lambda *backends: SimpleNamespace(args=SimpleNamespace(backend=list(backends)))  # noqa: E731
+    assert cli.Run.section_name(run("jax"), "compare") == "compare"
+    assert cli.Run.section_name(run("jax", "mujoco"), "compare") == "compare-jax-mujoco"
+    assert cli.Run.section_name(run("mujoco"), "orientation") == "orientation"

@@ -296,6 +296,12 @@ class Run:
         print("  -> " + ", ".join(str(v) for k, v in out.items() if k != "caption"), flush=True)
         return out
 
+    def section_name(self, table: str) -> str:
+        """The report section a table goes to: one per table and engine set, so that a comparison on MuJoCo's
+        C engine does not replace the JAX one (``compare``, ``compare-jax-mujoco``, ...)."""
+        backends = list(self.args.backend)
+        return table if table != "compare" or backends == ["jax"] else f"{table}-{'-'.join(backends)}"
+
     def write_report(self, path: str | Path) -> Path:
         from mjx_dlo.evaluate import report
 
@@ -308,7 +314,8 @@ class Run:
                 figs[f"frames: {self.pictures['caption']}"] = self.pictures.get("strip")
                 figs[f"3D: {self.pictures['caption']}"] = self.pictures.get("bar3d")
             body = t.text() + "".join(f"\n- {n}" for n in self.notes)
-            sections[t.name] = report.section(t.name, body, self.command, runs, figs, path)
+            name = self.section_name(t.name)
+            sections[name] = report.section(name, body, self.command, runs, figs, path)
         return report.update(path, sections)
 
 

@@ -48,7 +48,7 @@ def section(name: str, body: str, command: str, runs: list[str], figures: dict[s
         if path is None or not Path(path).is_file():
             continue
         fig_dir.mkdir(parents=True, exist_ok=True)
-        dest = fig_dir / Path(path).name
+        dest = fig_dir / (Path(path).name if Path(path).stem == name else f"{name}-{Path(path).name}")
         shutil.copyfile(path, dest)
         lines += ["", f"![{caption}]({dest.relative_to(report.parent).as_posix()})"]
     lines += ["", f"<!-- /eval:{name} -->"]
