@@ -132,9 +132,7 @@ class Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step. ``action`` (action_size,) in [-1, 1] (clipped); non-finite actions raise
         when checked with :func:`check_action` and are treated as zero inside jit."""
-        action = clean_action(action)
-        info = dict(state.info)
-        info["prev_tcp"], info["prev_theta"] = state.sim.tcp_pos, info["theta"]
+        action, info = self._begin(state, action)
         if self.mode == "orientation":
             # one-shot (the authors' code): the angles are the action, in [-1, 1] rad.
             theta = action if self.one_shot else jnp.clip(info["theta"] + ACTION_SCALE * action,
@@ -158,9 +156,7 @@ class Env:
             return jax.vmap(self.step)(states, actions)
 
         def command(state, action):
-            action = clean_action(action)
-            info = dict(state.info)
-            info["prev_tcp"], info["prev_theta"] = state.sim.tcp_pos, info["theta"]
+            action, info = self._begin(state, action)
             target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action,
                                                  state.info["start_index"])
             return info, target, boxes.tcp_quat(info["theta"])
@@ -168,6 +164,12 @@ class Env:
         infos, targets, quats = jax.vmap(command)(states, actions)
         new = sim.move_tcp_batch(self.model, states.sim, targets, quats, chunk=chunk, mesh=mesh)
         return jax.vmap(self._settled)(states, infos, new)
+
+    def _begin(self, state: EnvState, action: jax.Array) -> tuple[jax.Array, dict]:
+        """A step's start: the cleaned action and the info dict with the state before the step recorded."""
+        info = dict(state.info)
+        info["prev_tcp"], info["prev_theta"] = state.sim.tcp_pos, info["theta"]
+        return clean_action(action), info
 
     def _settled(self, state: EnvState, info: dict, new: sim.SimState) -> EnvState:
         """The step's outcome once the bar has settled: a refused command keeps the gripper angles, a diverged

@@ -11,3 +11,17 @@ from mjx_dlo import sim
 def model():
     """The paper's scene (Panda + 1.03 m foam bar), ``sim.load()``."""
     return sim.load()
+
+
+@pytest.fixture(scope="module")
+def compile_cache(request):
+    """JAX's persistent compilation cache in .pytest_cache (the same programs compile in several tests)."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    folder, old = str(request.config.cache.mkdir("jax-compile")), jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", folder)
+    cc.reset_cache()
+    yield folder
+    jax.config.update("jax_compilation_cache_dir", old)
+    cc.reset_cache()

@@ -36,17 +36,8 @@ def quiet(*_):
     pass
 
 
-@pytest.fixture(scope="module", autouse=True)
-def compile_cache(request):
-    """JAX's persistent compilation cache in .pytest_cache (the same programs compile in several tests)."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    folder, old = str(request.config.cache.mkdir("jax-compile")), jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", folder)
-    cc.reset_cache()
-    yield folder
-    jax.config.update("jax_compilation_cache_dir", old)
-    cc.reset_cache()
+# JAX's compile cache for every test here (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("compile_cache")
 
 
 def leaves_equal(a, b) -> bool:

@@ -10,7 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -24,18 +23,8 @@ from mjx_dlo.evaluate.episodes import Episodes, subsample
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def compile_cache(request):
-    """JAX's persistent compilation cache in .pytest_cache: the training and the evaluation programs (and the
-    episode starts, compiled by both) are built once."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    folder, old = str(request.config.cache.mkdir("jax-compile")), jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", folder)
-    cc.reset_cache()
-    yield folder
-    jax.config.update("jax_compilation_cache_dir", old)
-    cc.reset_cache()
+# JAX's compile cache for every test here (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("compile_cache")
 
 
 # --------------------------------------------------------------------------- metrics
