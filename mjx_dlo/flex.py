@@ -13,12 +13,16 @@ solves below use a block-tridiagonal Cholesky factorisation instead of a dense o
 Equations (MuJoCo 4.0.1, measured against ``d.qfrc_spring`` / ``d.qfrc_damper`` / ``mj_step``):
 for each tetrahedron with edges e = (0,1),(1,2),(2,0),(2,3),(0,3),(1,3), g_e = x_e0 - x_e1,
 s_e = |g_e|^2 - L0_e^2, t = K s, and the elastic force on e0 is -t_e g_e (+t_e g_e on e1); energy 1/4 s^T K s.
+As s depends on the edge alone, the code sums K over the tets sharing an edge (C per layer pair, see
+:func:`pair_topology`) and works on each pair's distinct edges.
 Damping: Ldot_e = g_e.(v_e0 - v_e1)/L_e, s_d = beta (2 L_e Ldot_e - h Ldot_e^2), force -(K s_d)_e g_e.
 ``discrete``: (M + (h^2 + h beta) H) a = f - h H v; v+ = v + h a; x+ = x + h v+, with
 H = sum_tets [2 G^T K G + sum_e max(t_e, 0) sigma_e sigma_e^T (x) I3] (positive semi-definite).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -29,16 +33,6 @@ jax.config.update("jax_enable_x64", True)
 
 #: The 6 edges of a tetrahedron, in MuJoCo's order (local vertex pairs).
 TET_EDGES = np.array([[0, 1], [1, 2], [2, 0], [2, 3], [0, 3], [1, 3]], dtype=np.int32)
-
-# sigma_e sigma_e^T for the 6 edges: (6, 4, 4), +1 on (e0, e0), (e1, e1), -1 on the cross terms.
-_SIGMA = np.zeros((6, 4), dtype=np.float64)
-_SIGMA[np.arange(6), TET_EDGES[:, 0]] = 1.0
-_SIGMA[np.arange(6), TET_EDGES[:, 1]] = -1.0
-_SIGMA_OUTER = np.einsum("ep,eq->epq", _SIGMA, _SIGMA)
-# The 3 edges at each tet vertex and the sign of the vertex in each: (4, 3) each.
-_VERT_EDGES = np.array([np.flatnonzero(_SIGMA[:, p]) for p in range(4)])
-_VERT_SIGN = np.take_along_axis(_SIGMA.T, _VERT_EDGES, axis=1)
-
 
 @struct.dataclass
 class FlexModel:
@@ -53,9 +47,13 @@ class FlexModel:
       gravity: (3,) m/s^2.
       damping: () Rayleigh coefficient beta, s.
       timestep: () h of the ``discrete`` integrator, s.
-      assembly: (4 n_per^2, 16 tets_per_pair) 0/1 matrix summing the (vertex, vertex) entries of the local
-        Hessians of one layer pair's tets into the pair's (2 n_per) x (2 n_per) vertex blocks (the grid
-        repeats the same tets between every two layers; tets are sorted by layer pair).
+      pair_stiffness: (n_layers - 1, ne, ne) the tets' K summed onto the ne distinct edges of each layer pair
+        (the energy is 1/4 s^T C s over a pair's edges, summed over pairs), N/m^3.
+      pair_rest_sq: (n_layers - 1, ne) squared rest length of each layer pair's edges, m^2.
+      pair_edges: static ((a, b), ...) the ne distinct edges of a layer pair as local vertex indices, a < b
+        (0..n_per-1 the lower layer, n_per..2 n_per-1 the upper one). The grid repeats the same tets between
+        every two layers (checked by :func:`pair_topology`); tets are sorted by layer pair.
+      tet_edges: static (tets_per_pair tuples of 6) the pair edge of each of a pattern tet's 6 edges.
       n_layers, n_per: static layer count and vertices per layer.
     """
 
@@ -67,7 +65,10 @@ class FlexModel:
     gravity: jax.Array
     damping: jax.Array
     timestep: jax.Array
-    assembly: jax.Array
+    pair_stiffness: jax.Array
+    pair_rest_sq: jax.Array
+    pair_edges: tuple = struct.field(pytree_node=False)
+    tet_edges: tuple = struct.field(pytree_node=False)
     n_layers: int = struct.field(pytree_node=False)
     n_per: int = struct.field(pytree_node=False)
 
@@ -91,11 +92,18 @@ class FlexModel:
         return slice((self.n_layers - 1) * self.n_per, self.n_layers * self.n_per)
 
 
-def pair_assembly(tets: np.ndarray, n_layers: int, n_per: int) -> np.ndarray:
-    """The assembly matrix of :class:`FlexModel` for tets (ntet, 4) sorted by layer pair.
+def pair_topology(
+    tets: np.ndarray, stiffness: np.ndarray, rest_sq: np.ndarray, n_layers: int, n_per: int
+) -> dict:
+    """The layer-pair edge fields of :class:`FlexModel` from tets (ntet, 4) sorted by layer pair, their
+    stiffness (ntet, 6, 6) and squared rest lengths (ntet, 6).
 
-    Raises ValueError if a tet spans more than two layers or the layer pairs do not all hold the same
-    tets (shifted by a layer): then the Hessian is not block-tridiagonal with a repeating pattern.
+    Each tet edge is one of its layer pair's distinct edges; the pair's C sums the tets' K over them, so
+    that the per-tet energies 1/4 s_t^T K_t s_t add up to 1/4 s^T C s (s depends on the edge only).
+
+    Raises ValueError if a tet spans more than two layers, the layer pairs do not all hold the same tets
+    (shifted by a layer), or two tets disagree on an edge's rest length: then the Hessian is not
+    block-tridiagonal with a repeating pattern.
     """
     layer = tets // n_per
     lo = layer.min(axis=1)
@@ -108,16 +116,85 @@ def pair_assembly(tets: np.ndarray, n_layers: int, n_per: int) -> np.ndarray:
     if np.any(local != local[:1]):
         raise ValueError("every layer pair must hold the same tetrahedra (a regular grid)")
     pattern = local[0]
-    tpp = len(pattern)
-    a = np.zeros((2 * n_per, 2 * n_per, tpp, 4, 4))
-    for t in range(tpp):
-        for p in range(4):
-            for q in range(4):
-                a[pattern[t, p], pattern[t, q], t, p, q] = 1.0
-    return a.reshape(4 * n_per * n_per, tpp * 16)
+    ends = np.sort(pattern[:, TET_EDGES], axis=-1)  # (tpp, 6, 2)
+    edges, ids = np.unique(ends.reshape(-1, 2), axis=0, return_inverse=True)
+    ids = ids.reshape(len(pattern), 6)
+    ne = len(edges)
+    c = np.zeros((n_pairs, ne, ne))
+    rest = np.full((n_pairs, ne), np.nan)
+    k = stiffness.reshape(n_pairs, len(pattern), 6, 6)
+    r = rest_sq.reshape(n_pairs, len(pattern), 6)
+    for t in range(len(pattern)):
+        np.add.at(c, (slice(None), ids[t][:, None], ids[t][None, :]), k[:, t])
+        seen = ~np.isnan(rest[:, ids[t]])
+        if not np.allclose(rest[:, ids[t]][seen], r[:, t][seen], rtol=1e-9, atol=0):
+            raise ValueError("tetrahedra disagree on the rest length of a shared edge")
+        rest[:, ids[t]] = r[:, t]
+    return {
+        "pair_stiffness": c,
+        "pair_rest_sq": rest,
+        "pair_edges": tuple(map(tuple, edges.tolist())),
+        "tet_edges": tuple(map(tuple, ids.tolist())),
+    }
 
 
 # --------------------------------------------------------------------------- forces and energy
+#
+# The elastic energy is computed over the distinct edges of each layer pair (about half the tets' edges,
+# each edge's strain once) with the pair's summed stiffness C; the tet-by-tet form (``_edges``,
+# ``_tension``, ``_scatter_edges``) is kept where a term clips per tet (MuJoCo's H in the dynamics).
+
+
+@functools.cache
+def _pair_static(pair_edges: tuple, tet_edges: tuple, n_per: int) -> dict[str, np.ndarray]:
+    """Constant index and sign arrays of a layer pair's edges (see :class:`FlexModel`)."""
+    e = np.array(pair_edges, dtype=np.int32).reshape(-1, 2)
+    ne, nv = len(e), 2 * n_per
+    inc = np.zeros((ne, nv))  # sigma_e: +1 at e0, -1 at e1 (g_e = x_e0 - x_e1)
+    inc[np.arange(ne), e[:, 0]] = 1.0
+    inc[np.arange(ne), e[:, 1]] = -1.0
+    at = [np.flatnonzero(inc[:, a]) for a in range(nv)]
+    deg = max(len(a) for a in at)
+    vert_edges = np.full((nv, deg), ne, np.int32)  # the edges at each vertex, padded with edge ne (zero)
+    vert_sign = np.zeros((nv, deg))
+    for a, ids in enumerate(at):
+        vert_edges[a, : len(ids)] = ids
+        vert_sign[a, : len(ids)] = inc[ids, a]
+    tet = np.array(tet_edges, dtype=np.int32)
+    to_edge = np.zeros((tet.size, ne))  # sums per-tet-edge values onto the pair's edges
+    to_edge[np.arange(tet.size), tet.reshape(-1)] = 1.0
+    return {"e0": e[:, 0], "e1": e[:, 1], "inc": inc, "outer": np.einsum("ea,eb->eab", inc, inc),
+            "vert_edges": vert_edges, "vert_sign": vert_sign, "tet": tet, "to_edge": to_edge}
+
+
+def _static(fm: FlexModel) -> dict[str, np.ndarray]:
+    return _pair_static(fm.pair_edges, fm.tet_edges, fm.n_per)
+
+
+def _pair_edge_vectors(fm: FlexModel, x: jax.Array) -> jax.Array:
+    """g_e = x_e0 - x_e1 of every layer pair's edges: (n_layers - 1, ne, 3), m."""
+    st = _static(fm)
+    xl = x.reshape(fm.n_layers, fm.n_per, 3)
+    xp = jnp.concatenate([xl[:-1], xl[1:]], axis=1)  # (pairs, 2 n_per, 3)
+    return xp[:, st["e0"]] - xp[:, st["e1"]]
+
+
+def _pair_strain(fm: FlexModel, g: jax.Array) -> jax.Array:
+    """s_e = |g_e|^2 - L0_e^2: (pairs, ne), m^2."""
+    return jnp.sum(g * g, axis=-1) - fm.pair_rest_sq
+
+
+def _pair_tension(fm: FlexModel, s: jax.Array) -> jax.Array:
+    """T = C s per pair edge (the tets' t = K s summed over the tets sharing the edge): (pairs, ne), N/m."""
+    return jnp.einsum("pef,pf->pe", fm.pair_stiffness, s)
+
+
+def _pair_forces(fm: FlexModel, w: jax.Array, g: jax.Array) -> jax.Array:
+    """Vertex forces (nvert, 3) of edge forces -w_e g_e on e0 and +w_e g_e on e1; w (pairs, ne)."""
+    fp = -jnp.einsum("pe,ea,pej->paj", w, _static(fm)["inc"], g)  # (pairs, 2 n_per, 3)
+    n = fm.n_per
+    f = jnp.pad(fp[:, :n], ((0, 1), (0, 0), (0, 0))) + jnp.pad(fp[:, n:], ((1, 0), (0, 0), (0, 0)))
+    return f.reshape(-1, 3)
 
 
 def _edges(fm: FlexModel, x: jax.Array) -> jax.Array:
@@ -142,20 +219,18 @@ def _scatter_edges(fm: FlexModel, fe: jax.Array, nvert: int) -> jax.Array:
 
 def elastic_force(fm: FlexModel, x: jax.Array) -> jax.Array:
     """Elastic force on every vertex, (nvert, 3) N; equals MuJoCo's ``d.qfrc_spring``."""
-    g = _edges(fm, x)
-    return _scatter_edges(fm, _tension(fm, g)[..., None] * g, x.shape[0])
+    g = _pair_edge_vectors(fm, x)
+    return _pair_forces(fm, _pair_tension(fm, _pair_strain(fm, g)), g)
 
 
 def damping_force(fm: FlexModel, x: jax.Array, v: jax.Array) -> jax.Array:
     """Rayleigh damping force (nvert, 3) N at positions x (m), velocities v (m/s); equals ``d.qfrc_damper``."""
-    g = _edges(fm, x)
-    vt = v[fm.tets]
-    dv = vt[:, TET_EDGES[:, 0]] - vt[:, TET_EDGES[:, 1]]
+    g = _pair_edge_vectors(fm, x)
+    dv = _pair_edge_vectors(fm, v)
     length = jnp.sqrt(jnp.sum(g * g, axis=-1))
     ldot = jnp.sum(g * dv, axis=-1) / length
     sd = fm.damping * (2.0 * length * ldot - fm.timestep * ldot**2)
-    td = jnp.einsum("tef,tf->te", fm.stiffness, sd)
-    return _scatter_edges(fm, td[..., None] * g, x.shape[0])
+    return _pair_forces(fm, _pair_tension(fm, sd), g)
 
 
 def gravity_force(fm: FlexModel) -> jax.Array:
@@ -164,10 +239,9 @@ def gravity_force(fm: FlexModel) -> jax.Array:
 
 
 def energy(fm: FlexModel, x: jax.Array) -> jax.Array:
-    """Potential energy (elastic 1/4 s^T K s plus gravity), J. Its negative gradient is the total force."""
-    g = _edges(fm, x)
-    s = jnp.sum(g * g, axis=-1) - fm.rest_sq
-    elastic = 0.25 * jnp.einsum("te,tef,tf->", s, fm.stiffness, s)
+    """Potential energy (elastic 1/4 s^T C s plus gravity), J. Its negative gradient is the total force."""
+    s = _pair_strain(fm, _pair_edge_vectors(fm, x))
+    elastic = 0.25 * jnp.sum(s * _pair_tension(fm, s))
     return elastic - jnp.sum(fm.mass[:, None] * fm.gravity[None, :] * x)
 
 
@@ -176,15 +250,16 @@ def _line_energy(fm: FlexModel, x: jax.Array, g: jax.Array, t: jax.Array, dx: ja
 
     The strains are quadratic in a, so the elastic energy is a quartic (gravity adds to c1). The
     differences come without the cancellation of subtracting two energies, and one evaluation serves every
-    trial step length. ``g``, ``t``: edges and tensions at x (:func:`_edges`, :func:`_tension`); dx (nvert, 3).
+    trial step length. ``g``, ``t``: pair edges and tensions at x (:func:`_pair_edge_vectors`,
+    :func:`_pair_tension`); dx (nvert, 3).
     Returns: (E(x), (4,) coefficients c1..c4), J and J/m^k.
     """
-    dg = _edges(fm, dx)
-    s0 = jnp.sum(g * g, axis=-1) - fm.rest_sq
+    dg = _pair_edge_vectors(fm, dx)
+    s0 = _pair_strain(fm, g)
     s1 = 2.0 * jnp.sum(g * dg, axis=-1)
     s2 = jnp.sum(dg * dg, axis=-1)
-    k1 = jnp.einsum("tef,tf->te", fm.stiffness, s1)
-    k2 = jnp.einsum("tef,tf->te", fm.stiffness, s2)
+    k1 = _pair_tension(fm, s1)
+    k2 = _pair_tension(fm, s2)
     weight = fm.mass[:, None] * fm.gravity[None, :]
     e0 = 0.25 * jnp.sum(s0 * t) - jnp.sum(weight * x)
     c1 = 0.5 * jnp.sum(s1 * t) - jnp.sum(weight * dx)
@@ -197,50 +272,47 @@ def _line_energy(fm: FlexModel, x: jax.Array, g: jax.Array, t: jax.Array, dx: ja
 # --------------------------------------------------------------------------- the matrix H
 
 
-def _local_hessian(fm: FlexModel, x: jax.Array, compressive: jax.Array | float = 0.0) -> jax.Array:
-    """Per-tet Hessian blocks, vertex pairs first: (ntet, 4, 4, 3, 3), N/m (entry [t, p, q, i, j]).
-
-    ``compressive=0`` gives MuJoCo's H (Gauss-Newton plus the tensile part of the geometric term, positive
-    semi-definite); ``compressive=1`` the exact Hessian of :func:`energy` (may be indefinite).
-    The Gauss-Newton part 2 sum_ef sigma_e sigma_f^T K_ef g_e g_f^T is summed over the 3 edges at each
-    vertex only (sigma is sparse), about twice as fast as the dense contraction.
-    """
-    g = _edges(fm, x)
-    t = _tension(fm, g)
-    k = fm.stiffness
-    # z[t, p, f, i] = sum_{e at p} sigma_e[p] K_ef g_e,i
-    z = sum(
-        _VERT_SIGN[None, :, j, None, None] * k[:, _VERT_EDGES[:, j], :, None] * g[:, _VERT_EDGES[:, j], None, :]
-        for j in range(3)
-    )
-    # gn[t, p, q, i, j] = 2 sum_{f at q} sigma_f[q] z[t, p, f, i] g_f,j
-    gn = 2.0 * sum(
-        _VERT_SIGN[None, None, :, j, None, None]
-        * z[:, :, _VERT_EDGES[:, j], :, None]
-        * g[:, None, _VERT_EDGES[:, j], None, :]
-        for j in range(3)
-    )
-    tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
-    geo = jnp.einsum("te,epq->tpq", tg, _SIGMA_OUTER)
-    return gn + geo[..., None, None] * jnp.eye(3)
-
-
 def hessian_blocks(
     fm: FlexModel, x: jax.Array, compressive: jax.Array | float = 0.0
 ) -> tuple[jax.Array, jax.Array]:
-    """H restricted to the free vertices, as block-tridiagonal blocks (``compressive``: see _local_hessian).
+    """H restricted to the free vertices, as block-tridiagonal blocks.
 
-    The local Hessians of each layer pair are summed into the pair's vertex blocks by one matrix
-    product with the constant ``fm.assembly`` (no scatter), then overlapping pairs are added.
+    ``compressive=0`` gives MuJoCo's H (Gauss-Newton plus the tensile part of the geometric term, clipped
+    tet by tet; positive semi-definite); ``compressive=1`` the exact Hessian of :func:`energy` (may be
+    indefinite). Per layer pair, with edges e, f and their incidence sigma:
+
+      H = sum_ef 2 C_ef (sigma_e sigma_f^T) (x) (g_e g_f^T) + sum_e tau_e (sigma_e sigma_e^T) (x) I3,
+
+    tau_e the geometric coefficient (T_e = (C s)_e for the exact Hessian). The Gauss-Newton part is formed
+    in two sparse contractions over the edges at each vertex (Y_e,b = sum_{f at b} 2 C_ef sigma_f g_f, then
+    H_ab = sum_{e at a} sigma_e g_e Y_e,b^T), no per-tet 12 x 12 blocks and no assembly.
 
     Returns:
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
       upper: (n_free_layers - 1, 3 n_per, 3 n_per) blocks H[k, k+1] (H[k+1, k] is their transpose).
     """
-    n, nb, n_pairs = fm.n_per, fm.block, fm.n_layers - 1
-    loc = _local_hessian(fm, x, compressive).reshape(n_pairs, -1, 9)
-    pair = jnp.einsum("ac,kcm->kam", fm.assembly, loc)  # (pairs, (2n)^2, 9)
-    pair = pair.reshape(n_pairs, 2 * n, 2 * n, 3, 3).transpose(0, 1, 3, 2, 4).reshape(n_pairs, 2 * nb, 2 * nb)
+    st = _static(fm)
+    nb, n_pairs, nv = fm.block, fm.n_layers - 1, 2 * fm.n_per
+    g = _pair_edge_vectors(fm, x)
+    s = _pair_strain(fm, g)
+    if isinstance(compressive, (int, float)) and compressive == 1.0:
+        tau = _pair_tension(fm, s)
+    else:
+        kt = fm.stiffness.reshape(n_pairs, *st["tet"].shape, 6)
+        t = jnp.einsum("ptef,ptf->pte", kt, s[:, st["tet"]])  # the tets' own tensions
+        tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
+        tau = tg.reshape(n_pairs, -1) @ st["to_edge"]
+    ve, vs = st["vert_edges"], st["vert_sign"]
+    c = jnp.pad(fm.pair_stiffness, ((0, 0), (0, 0), (0, 1)))  # column ne: the padding edge
+    d = 2.0 * c[:, :, ve] * vs  # (pairs, ne, 2 n_per, deg)
+    gpad = jnp.pad(g, ((0, 0), (0, 1), (0, 0)))
+    y = jnp.einsum("pebm,pbmj->pebj", d, gpad[:, ve])  # (pairs, ne, 2 n_per, 3)
+    ypad = jnp.pad(y, ((0, 0), (0, 1), (0, 0), (0, 0)))
+    ga = gpad[:, ve] * vs[None, :, :, None]  # (pairs, 2 n_per, deg, 3)
+    h = jnp.einsum("pami,pambj->paibj", ga, ypad[:, ve])
+    geo = jnp.einsum("pe,eab->pab", tau, st["outer"])
+    h = h + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
+    pair = h.reshape(n_pairs, nv * 3, nv * 3)
     return pair[:-1, nb:, nb:] + pair[1:, :nb, :nb], pair[1:-1, :nb, nb:]
 
 
@@ -281,24 +353,49 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
     return jnp.concatenate([l0[None], ls]), bs
 
 
+def _forward(lower: jax.Array, r: jax.Array) -> jax.Array:
+    """Solve L y = r for lower-triangular L (b, b), r (b,), by substitution written out row by row.
+
+    For the small blocks here this is about twice as fast under ``vmap`` as a batched triangular-solve
+    call (measured: ``benchmarks/RESULTS.md``), and exact in the same arithmetic."""
+    y = []
+    for i in range(r.shape[0]):
+        acc = r[i]
+        for k in range(i):
+            acc = acc - lower[i, k] * y[k]
+        y.append(acc / lower[i, i])
+    return jnp.stack(y)
+
+
+def _backward(lower: jax.Array, r: jax.Array) -> jax.Array:
+    """Solve L^T z = r for lower-triangular L (b, b), r (b,) (see :func:`_forward`)."""
+    b = r.shape[0]
+    z = [None] * b
+    for i in reversed(range(b)):
+        acc = r[i]
+        for k in range(i + 1, b):
+            acc = acc - lower[k, i] * z[k]
+        z[i] = acc / lower[i, i]
+    return jnp.stack(z)
+
+
 def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
     """Solve A z = rhs with A's factor from :func:`block_cholesky`; rhs (n, b) -> z (n, b)."""
     ls, bs = factor
-    tri = jax.scipy.linalg.solve_triangular
-    y0 = tri(ls[0], rhs[0], lower=True)
+    y0 = _forward(ls[0], rhs[0])
 
     def fwd(y_prev, inputs):
         l, b, r = inputs
-        y = tri(l, r - b @ y_prev, lower=True)
+        y = _forward(l, r - b @ y_prev)
         return y, y
 
     _, ys = jax.lax.scan(fwd, y0, (ls[1:], bs, rhs[1:]))
     ys = jnp.concatenate([y0[None], ys])
-    z_last = tri(ls[-1], ys[-1], lower=True, trans=1)
+    z_last = _backward(ls[-1], ys[-1])
 
     def bwd(z_next, inputs):
         l, b, y = inputs
-        z = tri(l, y - b.T @ z_next, lower=True, trans=1)
+        z = _backward(l, y - b.T @ z_next)
         return z, z
 
     _, zs = jax.lax.scan(bwd, z_last, (ls[:-1], bs, ys[:-1]), reverse=True)
@@ -373,9 +470,9 @@ def newton_step(
     factor = block_cholesky(diag + shift * jnp.eye(nb), upper)
 
     def one(x):
-        g = _edges(fm, x)
-        t = _tension(fm, g)
-        f = (_scatter_edges(fm, t[..., None] * g, x.shape[0]) + gravity_force(fm))[free]
+        g = _pair_edge_vectors(fm, x)
+        t = _pair_tension(fm, _pair_strain(fm, g))
+        f = (_pair_forces(fm, t, g) + gravity_force(fm))[free]
         dx = block_solve(factor, f.reshape(nf, nb)).reshape(-1, 3)
         dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
         slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction

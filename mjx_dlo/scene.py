@@ -246,16 +246,21 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
     n_per = p.section_nodes**2
     mass[:n_per] = mass[n_per]  # pinned vertices sit on the world body: give them the bar's vertex mass
     f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
+    rest_sq = np.sum(g * g, axis=-1)
+    pairs = flex.pair_topology(tets, k, rest_sq, p.layers, n_per)
     return flex.FlexModel(
         x0=f64(x0),
         tets=jnp.asarray(tets, jnp.int32),
         stiffness=f64(k),
-        rest_sq=f64(np.sum(g * g, axis=-1)),
+        rest_sq=f64(rest_sq),
         mass=f64(mass),
         gravity=f64(m.opt.gravity),
         damping=f64(m.flex_damping[0]),
         timestep=f64(m.opt.timestep),
-        assembly=jnp.asarray(flex.pair_assembly(tets, p.layers, n_per)),
+        pair_stiffness=f64(pairs["pair_stiffness"]),
+        pair_rest_sq=f64(pairs["pair_rest_sq"]),
+        pair_edges=pairs["pair_edges"],
+        tet_edges=pairs["tet_edges"],
         n_layers=p.layers,
         n_per=n_per,
     )

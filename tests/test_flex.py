@@ -197,6 +197,53 @@ def test_energy_finite_differences(model, jfuncs):
         assert abs(fd - slope) <= 1e-8 * abs(slope), (fd, slope)
 
 
+def test_pair_edge_energy_equals_tet_by_tet(model):
+    """The energy over each layer pair's distinct edges (summed stiffness C) equals the tets' own
+    1/4 s_t^T K_t s_t summed tet by tet (numpy, from the per-tet data read off MuJoCo's model)."""
+    fm = model.flex
+    rng = np.random.default_rng(11)
+    tets, k, rest = np.asarray(fm.tets), np.asarray(fm.stiffness), np.asarray(fm.rest_sq)
+    for _ in range(3):
+        x, _ = random_state(fm, rng, dx=0.02)
+        g = x[tets[:, flex.TET_EDGES[:, 0]]] - x[tets[:, flex.TET_EDGES[:, 1]]]
+        s = np.sum(g * g, axis=-1) - rest
+        weight = np.asarray(fm.mass)[:, None] * np.asarray(fm.gravity)
+        ref = 0.25 * np.einsum("te,tef,tf->", s, k, s) - np.sum(weight * x)
+        got = float(flex.energy(fm, jnp.asarray(x)))
+        assert abs(got - ref) <= 1e-12 * abs(ref), (got, ref)
+
+
+def test_line_energy_is_the_energy_along_the_line(model):
+    fm = model.flex
+    rng = np.random.default_rng(12)
+    x, _ = random_state(fm, rng, dx=0.02)
+    dx = np.zeros_like(x)
+    dx[fm.free] = rng.normal(0.0, 0.01, dx[fm.free].shape)
+    x, dx = jnp.asarray(x), jnp.asarray(dx)
+    g = flex._pair_edge_vectors(fm, x)
+    e0, c = flex._line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
+    assert abs(float(e0) - float(flex.energy(fm, x))) <= 1e-12 * abs(float(e0))
+    for a in (0.3, 1.0, 3.0):
+        quartic = a * (c[0] + a * (c[1] + a * (c[2] + a * c[3])))
+        diff = flex.energy(fm, x + a * dx) - flex.energy(fm, x)
+        assert abs(float(quartic - diff)) <= 1e-9 * abs(float(diff)), (a, float(quartic), float(diff))
+
+
+def test_pair_topology_rejects_irregular_grids(model):
+    fm = model.flex
+    tets, k, rest = np.asarray(fm.tets), np.asarray(fm.stiffness), np.asarray(fm.rest_sq)
+    with pytest.raises(ValueError, match="adjacent"):
+        bad = tets.copy()
+        bad[0, 0] += 2 * fm.n_per  # a tet spanning three layers
+        flex.pair_topology(bad, k, rest, fm.n_layers, fm.n_per)
+    with pytest.raises(ValueError, match="rest length"):
+        r = rest.copy()
+        r[0] *= 1.01  # all six edges of one tet: some are shared with its neighbours
+        flex.pair_topology(tets, k, r, fm.n_layers, fm.n_per)
+    with pytest.raises(ValueError, match="same number"):
+        flex.pair_topology(tets[:-1], k[:-1], rest[:-1], fm.n_layers, fm.n_per)
+
+
 # --------------------------------------------------------------------------- the matrix H
 
 
