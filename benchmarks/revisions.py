@@ -1,0 +1,118 @@
+"""Control steps per second of the working tree against a git revision, alternating in one script.
+
+    python -m benchmarks.revisions HEAD~1                      # 256 environments, 4 control steps, 2 rounds
+    python -m benchmarks.revisions a925fec --batch 1024 --rounds 3
+    python -m benchmarks.revisions HEAD --packings 64x2 128x2 32x2 64x4 256x1   # chunk x inner, one tree
+
+Each measurement is a fresh process that imports ``mjx_dlo`` from one tree (the revision is checked out with
+``git worktree`` into a temporary folder, removed at the end) and runs the same random TCP commands
+(:func:`benchmarks.sim.commands`) through ``sim.move_tcp_batch``, timed after the first (compiling) call.
+The trees alternate round by round, so a shared machine's drifting load hits both; compare the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.sim import DOWN, commands
+
+ROOT = Path(__file__).resolve().parents[1]
+
+WORKER = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import jax, jax.numpy as jnp, numpy as np
+from mjx_dlo import sim
+cmd = np.load(sys.argv[2]); chunk, inner = int(sys.argv[3]), int(sys.argv[4])
+model = sim.load()
+batch = cmd.shape[1]
+quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
+move = jax.jit(lambda s, p: sim.move_tcp_batch(model, s, p, quat, chunk=chunk, inner=inner))
+state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
+t0 = time.perf_counter()
+state = jax.block_until_ready(move(state, jnp.asarray(cmd[0])))
+compile_s = time.perf_counter() - t0
+iters = 0
+t0 = time.perf_counter()
+for k in range(1, len(cmd)):
+    state = jax.block_until_ready(move(state, jnp.asarray(cmd[k])))
+    iters += int(np.sum(state.iterations))
+wall = time.perf_counter() - t0
+steps = batch * (len(cmd) - 1)
+print(json.dumps({"ctrl_steps_per_s": steps / wall, "iterations_per_ctrl": iters / steps,
+                  "us_per_env_iteration": wall / iters * 1e6, "compile_s": compile_s}))
+""".replace("DOWN", repr(DOWN.tolist()))
+
+
+def measure(tree: Path, cmd_file: Path, chunk: int, inner: int) -> dict:
+    out = subprocess.run([sys.executable, "-c", WORKER, str(tree), str(cmd_file), str(chunk), str(inner)],
+                         capture_output=True, text=True, check=False)
+    if out.returncode:
+        raise SystemExit(f"worker failed in {tree}:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True).stdout.strip()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("revision", help="git revision to compare the working tree against (HEAD: the last commit)")
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=4, help="timed control steps per measurement")
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds (revision, then working tree)")
+    ap.add_argument("--packings", nargs="+", default=["64x2"], metavar="CHUNKxINNER",
+                    help="move_tcp_batch chunk and inner iterations, e.g. 64x2 128x2; with several, only the "
+                         "working tree is measured, once per packing and round")
+    args = ap.parse_args()
+    try:
+        packings = [tuple(int(v) for v in p.lower().split("x")) for p in args.packings]
+        assert all(len(p) == 2 and min(p) > 0 for p in packings)
+    except (ValueError, AssertionError):
+        ap.error(f"--packings takes CHUNKxINNER pairs of positive integers, got {args.packings}")
+    sha = _git("rev-parse", "--short", args.revision)
+    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    print(f"# benchmarks/revisions.py  working tree ({_git('rev-parse', '--short', 'HEAD')}"
+          f"{' + changes' if dirty else ''}) against {args.revision} = {sha}; {args.batch} environments, "
+          f"{args.steps} control steps", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd_file = Path(tmp) / "commands.npy"
+        np.save(cmd_file, commands(args.batch, args.steps + 1))
+        trees = {"working tree": ROOT}
+        if len(packings) == 1:
+            old = Path(tmp) / "old"
+            _git("worktree", "add", "--detach", str(old), sha)
+            trees = {sha: old, "working tree": ROOT}
+        try:
+            rows = []
+            for r in range(args.rounds):
+                for name, tree in trees.items():
+                    for chunk, inner in packings:
+                        row = {"round": r + 1, "tree": name, "chunk": chunk, "inner": inner,
+                               **measure(tree, cmd_file, chunk, inner)}
+                        print(json.dumps(row), flush=True)
+                        rows.append(row)
+        finally:
+            if len(trees) > 1:
+                _git("worktree", "remove", "--force", str(old))
+    print("\n| round | tree | chunk x inner | control steps/s | iterations / control step | µs per env-iteration |")
+    print("|---|---|---|---|---|---|")
+    for row in rows:
+        print(f"| {row['round']} | {row['tree']} | {row['chunk']} x {row['inner']} | {row['ctrl_steps_per_s']:.1f} | "
+              f"{row['iterations_per_ctrl']:.2f} | {row['us_per_env_iteration']:.1f} |")
+    if len(trees) > 1:
+        new = [r["ctrl_steps_per_s"] for r in rows if r["tree"] == "working tree"]
+        ref = [r["ctrl_steps_per_s"] for r in rows if r["tree"] == sha]
+        print(f"\nworking tree / {sha}: " + ", ".join(f"{a / b:.2f}" for a, b in zip(new, ref, strict=True)))
+
+
+if __name__ == "__main__":
+    main()
