@@ -5,6 +5,7 @@
     python -m benchmarks.train program --mode position --num-envs 64 --chunks 2   # updates (ratio in one run)
     python -m benchmarks.train program --mode position --num-envs 256 --env-chunk 64   # + packed env stepping
     python -m benchmarks.train curve outputs/position/budget30 --out docs/figures/learning_curve.png
+    python -m benchmarks.train sweep outputs/position/sweep_*      # settings, rates and eval SR of several runs
 
 Every number is measured after compiling (compile time printed apart), with ``block_until_ready`` before
 reading the clock. ``program`` runs the same jitted chunk twice in one process: once with learning (1 update
@@ -140,6 +141,42 @@ def plot_curves(runs: list[str], out: str) -> None:
     print(f"wrote {out}")
 
 
+def sweep_table(runs: list[str], eval_root: str) -> None:
+    """A Markdown table of training runs: their settings, transitions, updates and rates (``metrics.csv``,
+    ``config.yaml``), and the success rates of ``eval.py --compare ... --out <eval_root>/<run name>`` where
+    that evaluation exists (``compare.csv``)."""
+    import csv
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    evals, rows = {}, []
+    for run in runs:
+        run = Path(run)
+        cfg = OmegaConf.to_container(OmegaConf.load(run / "config.yaml"))
+        with open(run / "metrics.csv") as f:
+            last = list(csv.DictReader(f))[-1]
+        sec = float(last["seconds"])
+        tr, up = float(last["transitions"]), float(last["updates"])
+        row = {"run": run.name, "envs": cfg["num_envs"], "updates/step": cfg["updates_per_step"],
+               "batch": cfg["batch_size"], "transitions": f"{tr:,.0f}", "updates": f"{up:,.0f}",
+               "min": f"{sec / 60:.1f}", "transitions/s": f"{tr / sec:.0f}", "updates/s": f"{up / sec:.1f}",
+               "samples/transition": f"{up * cfg['batch_size'] / tr:.0f}"}
+        table = Path(eval_root) / run.name / "compare.csv"
+        if table.is_file():
+            with open(table) as f:
+                for r in csv.DictReader(f):
+                    if r["source"] == "ours":
+                        key = f"{r['agent']} {r['set']} {float(r['delta_cm']):g} cm"
+                        evals[key] = True
+                        row[key] = f"{float(r['sr']):.3f}"
+        rows.append(row)
+    cols = [c for c in rows[0] if c not in evals] + list(evals)
+    print("| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
+    for row in rows:
+        print("| " + " | ".join(str(row.get(c, "")) for c in cols) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -158,8 +195,14 @@ def main() -> None:
     c = sub.add_parser("curve")
     c.add_argument("runs", nargs="+", help="training run folders (with metrics.csv)")
     c.add_argument("--out", default="learning_curve.png")
+    d = sub.add_parser("sweep")
+    d.add_argument("runs", nargs="+", help="training run folders (with metrics.csv and config.yaml)")
+    d.add_argument("--eval-root", default="outputs/eval",
+                   help="where `eval.py --compare ... --out <root>/<run name>` wrote each run's compare.csv")
     args = ap.parse_args()
-    if args.cmd == "curve":
+    if args.cmd == "sweep":
+        sweep_table(args.runs, args.eval_root)
+    elif args.cmd == "curve":
         plot_curves(args.runs, args.out)
     elif args.cmd == "updates":
         bench_updates(args.batches, args.n, args.obs, args.act)
