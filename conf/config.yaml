@@ -6,6 +6,7 @@ defaults:
   - _self_
   - agent: position
   - ddpg: paper
+  - budget: paper        # budget=30min: the measured 30-minute recipe (conf/budget/30min.yaml)
   - override hydra/job_logging: none
   - override hydra/hydra_logging: none
 
