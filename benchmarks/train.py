@@ -141,7 +141,7 @@ def plot_curves(runs: list[str], out: str) -> None:
     print(f"wrote {out}")
 
 
-def sweep_table(runs: list[str], eval_root: str) -> None:
+def sweep_table(runs: list[str], eval_root: str, agents: list[str] | None = None) -> None:
     """A Markdown table of training runs: their settings, transitions, updates and rates (``metrics.csv``,
     ``config.yaml``), and the success rates of ``eval.py --compare ... --out <eval_root>/<run name>`` where
     that evaluation exists (``compare.csv``)."""
@@ -166,7 +166,7 @@ def sweep_table(runs: list[str], eval_root: str) -> None:
         if table.is_file():
             with open(table) as f:
                 for r in csv.DictReader(f):
-                    if r["source"] == "ours":
+                    if r["source"] == "ours" and (not agents or r["agent"] in agents):
                         key = f"{r['agent']} {r['set']} {float(r['delta_cm']):g} cm"
                         evals[key] = True
                         row[key] = f"{float(r['sr']):.3f}"
@@ -199,9 +199,10 @@ def main() -> None:
     d.add_argument("runs", nargs="+", help="training run folders (with metrics.csv and config.yaml)")
     d.add_argument("--eval-root", default="outputs/eval",
                    help="where `eval.py --compare ... --out <root>/<run name>` wrote each run's compare.csv")
+    d.add_argument("--agents", nargs="+", help="only these agents' success rates (e.g. multiac6 multiac6*)")
     args = ap.parse_args()
     if args.cmd == "sweep":
-        sweep_table(args.runs, args.eval_root)
+        sweep_table(args.runs, args.eval_root, args.agents)
     elif args.cmd == "curve":
         plot_curves(args.runs, args.out)
     elif args.cmd == "updates":
