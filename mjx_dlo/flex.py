@@ -50,6 +50,8 @@ class FlexModel:
       pair_stiffness: (n_layers - 1, ne, ne) the tets' K summed onto the ne distinct edges of each layer pair
         (the energy is 1/4 s^T C s over a pair's edges, summed over pairs), N/m^3.
       pair_rest_sq: (n_layers - 1, ne) squared rest length of each layer pair's edges, m^2.
+      pair_coupling: (n_layers - 1, ne, 2 n_per, deg) 2 C[e, f] sigma_f[b] for the deg edges f at each pair
+        vertex b (zero for padding): the constant factor of H's Gauss-Newton part (:func:`hessian_blocks`).
       pair_edges: static ((a, b), ...) the ne distinct edges of a layer pair as local vertex indices, a < b
         (0..n_per-1 the lower layer, n_per..2 n_per-1 the upper one). The grid repeats the same tets between
         every two layers (checked by :func:`pair_topology`); tets are sorted by layer pair.
@@ -67,6 +69,7 @@ class FlexModel:
     timestep: jax.Array
     pair_stiffness: jax.Array
     pair_rest_sq: jax.Array
+    pair_coupling: jax.Array
     pair_edges: tuple = struct.field(pytree_node=False)
     tet_edges: tuple = struct.field(pytree_node=False)
     n_layers: int = struct.field(pytree_node=False)
@@ -130,11 +133,15 @@ def pair_topology(
         if not np.allclose(rest[:, ids[t]][seen], r[:, t][seen], rtol=1e-9, atol=0):
             raise ValueError("tetrahedra disagree on the rest length of a shared edge")
         rest[:, ids[t]] = r[:, t]
+    pair_edges, tet_edges = tuple(map(tuple, edges.tolist())), tuple(map(tuple, ids.tolist()))
+    st = _pair_static(pair_edges, tet_edges, n_per)
+    c_pad = np.pad(c, ((0, 0), (0, 0), (0, 1)))  # column ne: the padding edge
     return {
         "pair_stiffness": c,
         "pair_rest_sq": rest,
-        "pair_edges": tuple(map(tuple, edges.tolist())),
-        "tet_edges": tuple(map(tuple, ids.tolist())),
+        "pair_coupling": 2.0 * c_pad[:, :, st["vert_edges"]] * st["vert_sign"],
+        "pair_edges": pair_edges,
+        "tet_edges": tet_edges,
     }
 
 
@@ -303,10 +310,8 @@ def hessian_blocks(
         tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
         tau = tg.reshape(n_pairs, -1) @ st["to_edge"]
     ve, vs = st["vert_edges"], st["vert_sign"]
-    c = jnp.pad(fm.pair_stiffness, ((0, 0), (0, 0), (0, 1)))  # column ne: the padding edge
-    d = 2.0 * c[:, :, ve] * vs  # (pairs, ne, 2 n_per, deg)
     gpad = jnp.pad(g, ((0, 0), (0, 1), (0, 0)))
-    y = jnp.einsum("pebm,pbmj->pebj", d, gpad[:, ve])  # (pairs, ne, 2 n_per, 3)
+    y = jnp.einsum("pebm,pbmj->pebj", fm.pair_coupling, gpad[:, ve])  # (pairs, ne, 2 n_per, 3)
     ypad = jnp.pad(y, ((0, 0), (0, 1), (0, 0), (0, 0)))
     ga = gpad[:, ve] * vs[None, :, :, None]  # (pairs, 2 n_per, deg, 3)
     h = jnp.einsum("pami,pambj->paibj", ga, ypad[:, ve])
