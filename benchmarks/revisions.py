@@ -3,6 +3,7 @@
     python -m benchmarks.revisions HEAD~1                      # 256 environments, 4 control steps, 2 rounds
     python -m benchmarks.revisions a925fec --batch 1024 --rounds 3
     python -m benchmarks.revisions HEAD --packings 64x2 128x2 32x2 64x4 256x1   # chunk x inner, one tree
+    python -m benchmarks.revisions HEAD --devices 2            # the batch split over 2 host devices
 
 Each measurement is a fresh process that imports ``mjx_dlo`` from one tree (the revision is checked out with
 ``git worktree`` into a temporary folder, removed at the end) and runs the same random TCP commands
@@ -26,23 +27,29 @@ from benchmarks.sim import DOWN, commands
 ROOT = Path(__file__).resolve().parents[1]
 
 WORKER = r"""
-import json, sys, time
+import json, os, sys, time
+devices = int(sys.argv[5])
+if devices > 1:
+    os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}"
 sys.path.insert(0, sys.argv[1])
 import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mjx_dlo import sim
 cmd = np.load(sys.argv[2]); chunk, inner = int(sys.argv[3]), int(sys.argv[4])
 model = sim.load()
 batch = cmd.shape[1]
-quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
-move = jax.jit(lambda s, p: sim.move_tcp_batch(model, s, p, quat, chunk=chunk, inner=inner))
-state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
+mesh = Mesh(np.array(jax.devices()[:devices]), ("env",)) if devices > 1 else None
+put = (lambda a: jax.device_put(a, NamedSharding(mesh, PartitionSpec("env")))) if mesh else (lambda a: a)
+quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
+move = jax.jit(lambda s, p: sim.move_tcp_batch(model, s, p, quat, chunk=chunk, inner=inner, mesh=mesh))
+state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
 t0 = time.perf_counter()
-state = jax.block_until_ready(move(state, jnp.asarray(cmd[0])))
+state = jax.block_until_ready(move(state, put(jnp.asarray(cmd[0]))))
 compile_s = time.perf_counter() - t0
 iters = 0
 t0 = time.perf_counter()
 for k in range(1, len(cmd)):
-    state = jax.block_until_ready(move(state, jnp.asarray(cmd[k])))
+    state = jax.block_until_ready(move(state, put(jnp.asarray(cmd[k]))))
     iters += int(np.sum(state.iterations))
 wall = time.perf_counter() - t0
 steps = batch * (len(cmd) - 1)
@@ -51,8 +58,8 @@ print(json.dumps({"ctrl_steps_per_s": steps / wall, "iterations_per_ctrl": iters
 """.replace("DOWN", repr(DOWN.tolist()))
 
 
-def measure(tree: Path, cmd_file: Path, chunk: int, inner: int) -> dict:
-    out = subprocess.run([sys.executable, "-c", WORKER, str(tree), str(cmd_file), str(chunk), str(inner)],
+def measure(tree: Path, cmd_file: Path, chunk: int, inner: int, devices: int = 1) -> dict:
+    out = subprocess.run([sys.executable, "-c", WORKER, str(tree), str(cmd_file), str(chunk), str(inner), str(devices)],
                          capture_output=True, text=True, check=False)
     if out.returncode:
         raise SystemExit(f"worker failed in {tree}:\n{out.stderr[-3000:]}")
@@ -72,6 +79,8 @@ def main() -> None:
     ap.add_argument("--packings", nargs="+", default=["64x2"], metavar="CHUNKxINNER",
                     help="move_tcp_batch chunk and inner iterations, e.g. 64x2 128x2; with several, only the "
                          "working tree is measured, once per packing and round")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="host devices to split the batch over (sim.move_tcp_batch's mesh), one thread each")
     args = ap.parse_args()
     try:
         packings = [tuple(int(v) for v in p.lower().split("x")) for p in args.packings]
@@ -82,7 +91,7 @@ def main() -> None:
     dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
     print(f"# benchmarks/revisions.py  working tree ({_git('rev-parse', '--short', 'HEAD')}"
           f"{' + changes' if dirty else ''}) against {args.revision} = {sha}; {args.batch} environments, "
-          f"{args.steps} control steps", flush=True)
+          f"{args.steps} control steps, {args.devices} host device(s)", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         cmd_file = Path(tmp) / "commands.npy"
         np.save(cmd_file, commands(args.batch, args.steps + 1))
@@ -97,7 +106,7 @@ def main() -> None:
                 for name, tree in trees.items():
                     for chunk, inner in packings:
                         row = {"round": r + 1, "tree": name, "chunk": chunk, "inner": inner,
-                               **measure(tree, cmd_file, chunk, inner)}
+                               **measure(tree, cmd_file, chunk, inner, args.devices)}
                         print(json.dumps(row), flush=True)
                         rows.append(row)
         finally:

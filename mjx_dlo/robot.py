@@ -163,16 +163,20 @@ def ik(
     max_step: float = 0.4,
     pos_tol: float = 0.01,
     rot_tol: float = 0.02,
+    step_tol: float = 1e-12,
 ) -> IKResult:
     """Damped-least-squares IK for a TCP pose, warm-started at q0; jit- and vmap-able.
 
     Args:
       q0: (7,) rad start configuration (clipped into the limits).
       pos: (3,) m target TCP position; quat: (4,) wxyz target TCP orientation (normalised here).
-      iters: fixed number of Gauss-Newton/DLS iterations (``lax.fori_loop``).
+      iters: most Gauss-Newton/DLS iterations (a ``lax.while_loop``; under ``vmap`` the batch runs until its
+        last member stops, the others held where they stopped).
       damping: DLS damping (m); rot_weight: metres per radian of orientation error in the residual.
       max_step: largest joint change per iteration (rad).
       pos_tol, rot_tol: acceptance tolerances (m, rad).
+      step_tol: stop when no joint of either solve (limited, free) moved more than this in an iteration
+        (rad): converged, or stuck on a limit.
 
     Each iteration takes a DLS step with the joints frozen that sit on a limit and whose descent
     direction (J^T e) points outwards, then clips onto the limits. A second solve without limits runs
@@ -209,7 +213,18 @@ def ik(
         return jnp.where(limited, jnp.clip(q, lo, hi), q)
 
     limited = jnp.array([True, False])[:, None]
-    qs = jax.lax.fori_loop(0, iters, lambda _, qs: jax.vmap(step)(qs, limited), jnp.stack([q_start] * 2))
+
+    def body(carry):
+        i, qs, _ = carry
+        new = jax.vmap(step)(qs, limited)
+        return i + 1, new, jnp.max(jnp.abs(new - qs))
+
+    def going(carry):
+        i, _, change = carry
+        return (i < iters) & (change > step_tol)
+
+    init = (jnp.int32(0), jnp.stack([q_start] * 2), jnp.asarray(jnp.inf, q_start.dtype))
+    _, qs, _ = jax.lax.while_loop(going, body, init)
 
     def errors(q):
         p, r = tcp_pose(arm, q)

@@ -272,11 +272,17 @@ def move_tcp_batch(
     of the slowest (a buckling bar can take 3-4 times the mean). Here each round picks the first ``chunk``
     environments still iterating, runs ``inner`` Newton iterations on them (vmap, masked where finished)
     and writes them back, so the batch costs about its total iterations, not its size times the maximum,
-    and a chunk's working set stays in cache. Arguments as :func:`move_tcp`.
+    and a chunk's working set stays in cache. As the batch drains, a round takes the largest of
+    :func:`chunk_sizes` that the environments still iterating fill, so that the last few stragglers do not
+    pay for a full chunk each. Arguments as :func:`move_tcp`.
 
     ``mesh``: a 1-D device mesh to split the batch over (``jax.shard_map``): each device packs and settles
     its own share with no communication. On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
     makes N host devices, one thread each; XLA runs these small operations on one core per device.
+    Known problem: on 2 host devices with ``chunk=128`` (128 environments per device), XLA's CPU runtime
+    has hung (every thread idle, the result never ready) in 4 of 4 runs, at this code and at the commit
+    before it; the default 64 ran 100 control steps and every benchmark without a hang
+    (``benchmarks/RESULTS.md``).
     """
     if mesh is not None and mesh.size > 1:
         spec = PartitionSpec(mesh.axis_names[0])
@@ -289,22 +295,37 @@ def move_tcp_batch(
     path = jax.vmap(lambda s, p, q: _plan(model, s, p, q, max_substep, max_subrot, max_substeps, max_iter))(
         states, pos, quat)
     carry = jax.vmap(lambda s, pa: _start(model, s, pa))(states, path)
-    chunk = min(chunk, n_env)
+    sizes = chunk_sizes(chunk, n_env)
 
     def masked(pa, c):
         new = _newton_body(model, pa, xtol, xtol_path, chord)(c)
         on = _active(pa, c)
         return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, c)
 
-    def round_(carry):
-        active = jax.vmap(_active)(path, carry)
-        idx = jnp.argsort(~active, stable=True)[:chunk].astype(jnp.int32)  # the first `chunk` active environments
+    def n_active(carry):
+        return jnp.sum(jax.vmap(_active)(path, carry))
+
+    def round_(size, carry):
+        order = jnp.argsort(~jax.vmap(_active)(path, carry), stable=True)  # the active environments first
+        idx = order[:size].astype(jnp.int32)
         sub_path, sub = jax.tree.map(lambda a: a[idx], (path, carry))
         sub = jax.lax.fori_loop(0, inner, lambda _, c: jax.vmap(masked)(sub_path, c), sub)
         return jax.tree.map(lambda a, b: a.at[idx].set(b), carry, sub)
 
-    carry = jax.lax.while_loop(lambda c: jnp.any(jax.vmap(_active)(path, c)), round_, carry)
+    # Rounds of the largest chunk while the environments still iterating fill it, then of the next smaller
+    # one, down to the smallest, which runs until none is left (the active count only falls).
+    for size in reversed(sizes):
+        least = size if size != sizes[0] else 1
+        carry = jax.lax.while_loop(lambda c, m=least: n_active(c) >= m, functools.partial(round_, size), carry)
     return jax.vmap(lambda s, pa, c: _finish(model, s, pa, c))(states, path, carry)
+
+
+def chunk_sizes(chunk: int, n_env: int, levels: int = 4) -> tuple[int, ...]:
+    """The chunk sizes :func:`move_tcp_batch` packs into, ascending: ``chunk`` (at most ``n_env``) halved
+    ``levels - 1`` times, down to 1. A chunk of 64 costs about as much per environment and Newton iteration as
+    one of 16 (measured: ``benchmarks/RESULTS.md``), so the smaller sizes waste little on the stragglers."""
+    top = max(1, min(chunk, n_env))
+    return tuple(sorted({max(1, top >> k) for k in range(levels)}))
 
 
 def step(model: SceneModel, state: SimState, q_next: jax.Array) -> SimState:

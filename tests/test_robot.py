@@ -228,6 +228,25 @@ def test_check_pose_input():
         robot.check_pose_input(np.zeros((5, 3)), np.ones((4, 4)))
 
 
+def test_ik_early_exit_equals_one_by_one_and_the_full_solve(arm):
+    """IK stops when no joint moves (``step_tol``): under vmap each target keeps the configuration at which it
+    stopped, so the batch equals solving target by target, and stopping early changes the result by
+    round-off only against running all the iterations (step_tol=-1 disables the exit)."""
+    pos, quat = robot.sample_workspace_poses(jax.random.PRNGKey(3), 16)
+    pos = pos.at[0].set(jnp.array([2.0, 0.0, 0.5]))  # one unreachable target: the batch's slowest member
+    batched = jax.jit(jax.vmap(lambda p, qq: robot.ik(arm, HOME, p, qq)))(pos, quat)
+    one = jax.jit(lambda p, qq: robot.ik(arm, HOME, p, qq))
+    for i in range(len(pos)):
+        single = one(pos[i], quat[i])
+        np.testing.assert_allclose(batched.q[i], single.q, rtol=0, atol=1e-12)
+        assert int(batched.reason[i]) == int(single.reason)
+    full = jax.jit(jax.vmap(lambda p, qq: robot.ik(arm, HOME, p, qq, step_tol=-1.0)))(pos, quat)
+    ok = np.asarray(batched.ok)
+    assert ok[1:].sum() >= 12 and not ok[0]
+    np.testing.assert_array_equal(ok, np.asarray(full.ok))
+    np.testing.assert_allclose(batched.q[ok], full.q[ok], rtol=0, atol=1e-10)
+
+
 def test_vmap_256(arm):
     qs = jnp.asarray(random_q(arm, 256, seed=4))
     assert jax.jit(jax.vmap(lambda q: robot.tcp_jacobian(arm, q)))(qs).shape == (256, 6, 7)

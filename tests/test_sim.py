@@ -200,10 +200,12 @@ def test_vmap_1024_environments(model, move, batch_1024):
 
 
 def test_move_tcp_batch_equals_vmap(model, batch_1024):
-    """move_tcp_batch packs the settling environments into chunks: each one still takes exactly its own
-    Newton iterations, so the result equals jax.vmap(move_tcp), iteration counts included."""
+    """move_tcp_batch packs the settling environments into chunks (smaller ones as the batch drains): each
+    one still takes exactly its own Newton iterations, so the result equals jax.vmap(move_tcp), iteration
+    counts included."""
     s0, pos, quat, out = batch_1024
     n = 256
+    assert sim.chunk_sizes(32, n) == (4, 8, 16, 32)  # the batch drains through all four sizes
     packed = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=32))(
         batch(s0, n), jnp.asarray(pos[:n]), jnp.asarray(quat[:n]))
     np.testing.assert_array_equal(np.asarray(packed.iterations), np.asarray(out.iterations[:n]))
