@@ -142,8 +142,14 @@ def test_step_batch_equals_vmap(envs):
         actions = jax.random.uniform(jax.random.PRNGKey(4), (48, env.action_size), minval=-1, maxval=1)
         a = jax.jit(jax.vmap(env.step))(sb, actions)
         b = jax.jit(lambda s, u, e=env: e.step_batch(s, u, chunk=16))(sb, actions)
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-            np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), atol=1e-12)
+        leaves = jax.tree_util.tree_flatten_with_path(a)[0]
+        for (path, x), y in zip(leaves, jax.tree.leaves(b), strict=True):
+            # Every leaf to 1e-12 but the equilibrium's net force, a round-off quantity: the chunks of 2-16
+            # compile to other vector code than the batch of 48, so x differs by an ulp (measured 1.1e-16 m)
+            # and the net force, a sum of ~10 N elastic terms, by up to 6e-12 N (the equilibrium tolerance
+            # is 1e-6 N).
+            tol = 1e-9 if "residual" in jax.tree_util.keystr(path) else 1e-12
+            np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), atol=tol, err_msg=str(path))
 
 
 def test_commands_are_clipped_to_the_pose_box(envs):
