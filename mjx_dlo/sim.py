@@ -17,6 +17,7 @@ branch the path leads it along (the side a compressed bar buckles to depends on 
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -279,12 +280,10 @@ def move_tcp_batch(
     ``mesh``: a 1-D device mesh to split the batch over (``jax.shard_map``): each device packs and settles
     its own share with no communication. On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
     makes N host devices, one thread each; XLA runs these small operations on one core per device.
-    Known problem: on 2 host devices with ``chunk=128`` (128 environments per device), XLA's CPU runtime
-    has hung (every thread idle, the result never ready) in 4 of 4 runs, at this code and at the commit
-    before it; the default 64 ran 100 control steps and every benchmark without a hang
-    (``benchmarks/RESULTS.md``).
+    On host (CPU) devices the chunk is capped at :data:`MAX_MESH_CHUNK`, with a warning (:func:`mesh_chunk`).
     """
     if mesh is not None and mesh.size > 1:
+        chunk = mesh_chunk(chunk, mesh)
         spec = PartitionSpec(mesh.axis_names[0])
         local = functools.partial(
             move_tcp_batch, model, chunk=chunk, inner=inner, max_substep=max_substep, max_subrot=max_subrot,
@@ -318,6 +317,23 @@ def move_tcp_batch(
         least = size if size != sizes[0] else 1
         carry = jax.lax.while_loop(lambda c, m=least: n_active(c) >= m, functools.partial(round_, size), carry)
     return jax.vmap(lambda s, pa, c: _finish(model, s, pa, c))(states, path, carry)
+
+
+#: Largest chunk :func:`move_tcp_batch` packs into on several host (CPU) devices. With 128, XLA's CPU runtime
+#: hung on 2 host devices (every thread idle, the result never ready) in 5 of 5 runs, at 128 and at 256
+#: environments per device; 64 ran every benchmark and 100 control steps in a row without a hang
+#: (``benchmarks/RESULTS.md``).
+MAX_MESH_CHUNK = 64
+
+
+def mesh_chunk(chunk: int, mesh: Mesh) -> int:
+    """``chunk``, capped at :data:`MAX_MESH_CHUNK` (with a warning) when ``mesh`` spans several CPU devices."""
+    cpu = all(d.platform == "cpu" for d in np.asarray(mesh.devices).reshape(-1))
+    if cpu and mesh.size > 1 and chunk > MAX_MESH_CHUNK:
+        warnings.warn(f"move_tcp_batch: chunk={chunk} on {mesh.size} host devices is capped at {MAX_MESH_CHUNK} "
+                      "(larger chunks have hung XLA's CPU runtime; see sim.MAX_MESH_CHUNK)", stacklevel=3)
+        return MAX_MESH_CHUNK
+    return chunk
 
 
 def chunk_sizes(chunk: int, n_env: int, levels: int = 4) -> tuple[int, ...]:

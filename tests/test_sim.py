@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import jax
@@ -212,6 +213,22 @@ def test_move_tcp_batch_equals_vmap(model, batch_1024):
     assert len(np.unique(np.asarray(packed.iterations))) > 2  # the batch's members did take different counts
     np.testing.assert_allclose(np.asarray(packed.x), np.asarray(out.x[:n]), atol=1e-12)
     np.testing.assert_array_equal(np.asarray(packed.rejected), np.asarray(out.rejected[:n]))
+
+
+def test_mesh_chunk_is_capped_on_several_host_devices():
+    """Chunks above sim.MAX_MESH_CHUNK have hung XLA's CPU runtime on 2 host devices: they are capped there,
+    with a warning, and left alone on one device or on accelerators."""
+    from types import SimpleNamespace
+
+    cpu, gpu = SimpleNamespace(platform="cpu"), SimpleNamespace(platform="gpu")
+    mesh = lambda *devs: SimpleNamespace(devices=np.array(devs), size=len(devs))  # noqa: E731
+    with pytest.warns(UserWarning, match="capped"):
+        assert sim.mesh_chunk(128, mesh(cpu, cpu)) == sim.MAX_MESH_CHUNK
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert sim.mesh_chunk(64, mesh(cpu, cpu)) == 64
+        assert sim.mesh_chunk(128, mesh(cpu)) == 128
+        assert sim.mesh_chunk(128, mesh(gpu, gpu)) == 128
 
 
 def test_vmap_1024_equilibria_are_tight(batch_1024):
