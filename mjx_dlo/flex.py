@@ -50,8 +50,9 @@ class FlexModel:
       pair_stiffness: (n_layers - 1, ne, ne) the tets' K summed onto the ne distinct edges of each layer pair
         (the energy is 1/4 s^T C s over a pair's edges, summed over pairs), N/m^3.
       pair_rest_sq: (n_layers - 1, ne) squared rest length of each layer pair's edges, m^2.
-      pair_coupling: (n_layers - 1, ne, 2 n_per, deg) 2 C[e, f] sigma_f[b] for the deg edges f at each pair
-        vertex b (zero for padding): the constant factor of H's Gauss-Newton part (:func:`hessian_blocks`).
+      pair_root: (n_layers - 1, ne, 2 n_per, deg) sqrt(2) R[k, f] sigma_f[b] for the deg edges f at each pair
+        vertex b (zero for padding), R a square root of the pair's C (R^T R = C): the constant factor of H's
+        Gauss-Newton part 2 G^T C G = Z^T Z, Z = sqrt(2) R G (:func:`hessian_blocks`).
       pair_edges: static ((a, b), ...) the ne distinct edges of a layer pair as local vertex indices, a < b
         (0..n_per-1 the lower layer, n_per..2 n_per-1 the upper one). The grid repeats the same tets between
         every two layers (checked by :func:`pair_topology`); tets are sorted by layer pair.
@@ -69,7 +70,7 @@ class FlexModel:
     timestep: jax.Array
     pair_stiffness: jax.Array
     pair_rest_sq: jax.Array
-    pair_coupling: jax.Array
+    pair_root: jax.Array
     pair_edges: tuple = struct.field(pytree_node=False)
     tet_edges: tuple = struct.field(pytree_node=False)
     n_layers: int = struct.field(pytree_node=False)
@@ -135,14 +136,26 @@ def pair_topology(
         rest[:, ids[t]] = r[:, t]
     pair_edges, tet_edges = tuple(map(tuple, edges.tolist())), tuple(map(tuple, ids.tolist()))
     st = _pair_static(pair_edges, tet_edges, n_per)
-    c_pad = np.pad(c, ((0, 0), (0, 0), (0, 1)))  # column ne: the padding edge
+    root = _square_root(c)
+    root_pad = np.pad(root, ((0, 0), (0, 0), (0, 1)))  # column ne: the padding edge
     return {
         "pair_stiffness": c,
         "pair_rest_sq": rest,
-        "pair_coupling": 2.0 * c_pad[:, :, st["vert_edges"]] * st["vert_sign"],
+        "pair_root": np.sqrt(2.0) * root_pad[:, :, st["vert_edges"]] * st["vert_sign"],
         "pair_edges": pair_edges,
         "tet_edges": tet_edges,
     }
+
+
+def _square_root(c: np.ndarray) -> np.ndarray:
+    """R with R^T R = C for each symmetric positive semi-definite C (..., n, n) (from its eigendecomposition).
+
+    Raises ValueError if a C has a clearly negative eigenvalue (then the energy 1/4 s^T C s is not convex in s).
+    """
+    w, q = np.linalg.eigh(c)
+    if np.any(w < -1e-9 * np.abs(w).max(axis=-1, keepdims=True)):
+        raise ValueError("the summed edge stiffness of a layer pair is not positive semi-definite")
+    return np.sqrt(np.maximum(w, 0.0))[..., :, None] * np.swapaxes(q, -1, -2)
 
 
 # --------------------------------------------------------------------------- forces and energy
@@ -290,9 +303,11 @@ def hessian_blocks(
 
       H = sum_ef 2 C_ef (sigma_e sigma_f^T) (x) (g_e g_f^T) + sum_e tau_e (sigma_e sigma_e^T) (x) I3,
 
-    tau_e the geometric coefficient (T_e = (C s)_e for the exact Hessian). The Gauss-Newton part is formed
-    in two sparse contractions over the edges at each vertex (Y_e,b = sum_{f at b} 2 C_ef sigma_f g_f, then
-    H_ab = sum_{e at a} sigma_e g_e Y_e,b^T), no per-tet 12 x 12 blocks and no assembly.
+    tau_e the geometric coefficient (T_e = (C s)_e for the exact Hessian). The Gauss-Newton part is
+    2 G^T C G = Z^T Z with G_e = sigma_e^T (x) g_e^T and Z = sqrt(2) R G (R^T R = C, constant, from load:
+    ``FlexModel.pair_root``). Z is one sparse contraction over the edges at each vertex (Z_k,b = sum_{f at b}
+    sqrt(2) R_kf sigma_f g_f) and Z^T Z one batched matrix product per layer pair: no per-tet 12 x 12 blocks,
+    no assembly, no gathered intermediate.
 
     Returns:
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
@@ -309,12 +324,10 @@ def hessian_blocks(
         t = jnp.einsum("ptef,ptf->pte", kt, s[:, st["tet"]])  # the tets' own tensions
         tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
         tau = tg.reshape(n_pairs, -1) @ st["to_edge"]
-    ve, vs = st["vert_edges"], st["vert_sign"]
     gpad = jnp.pad(g, ((0, 0), (0, 1), (0, 0)))
-    y = jnp.einsum("pebm,pbmj->pebj", fm.pair_coupling, gpad[:, ve])  # (pairs, ne, 2 n_per, 3)
-    ypad = jnp.pad(y, ((0, 0), (0, 1), (0, 0), (0, 0)))
-    ga = gpad[:, ve] * vs[None, :, :, None]  # (pairs, 2 n_per, deg, 3)
-    h = jnp.einsum("pami,pambj->paibj", ga, ypad[:, ve])
+    z = jnp.einsum("pkbm,pbmj->pkbj", fm.pair_root, gpad[:, st["vert_edges"]])  # (pairs, ne, 2 n_per, 3)
+    z = z.reshape(n_pairs, -1, nv * 3)
+    h = jnp.einsum("pka,pkb->pab", z, z).reshape(n_pairs, nv, 3, nv, 3)
     geo = jnp.einsum("pe,eab->pab", tau, st["outer"])
     h = h + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
     pair = h.reshape(n_pairs, nv * 3, nv * 3)

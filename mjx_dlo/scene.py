@@ -259,7 +259,7 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
         timestep=f64(m.opt.timestep),
         pair_stiffness=f64(pairs["pair_stiffness"]),
         pair_rest_sq=f64(pairs["pair_rest_sq"]),
-        pair_coupling=f64(pairs["pair_coupling"]),
+        pair_root=f64(pairs["pair_root"]),
         pair_edges=pairs["pair_edges"],
         tet_edges=pairs["tet_edges"],
         n_layers=p.layers,
