@@ -257,9 +257,9 @@ def main() -> None:
     try:
         import mujoco_warp  # noqa: F401
 
-        print("MJX-Warp is installed but not benchmarked on the CPU by this script.")
+        print("MJX-Warp is installed: its control step is measured by `python -m benchmarks.warp`.")
     except ImportError:
-        print("MJX-Warp (warp-lang) not installed: skipped.")
+        print('MJX-Warp not installed: `pip install -e ".[warp]"`, then `python -m benchmarks.warp`.')
 
     prof = _subprocess(["profile", "256"])["profile"]
     print("\n| engine | envs | control steps/s | ratio vs MuJoCo C | Newton iters (mean / batch max) | peak RSS |")
