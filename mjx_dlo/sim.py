@@ -322,7 +322,8 @@ def move_tcp_batch(
 #: Largest chunk :func:`move_tcp_batch` packs into on several host (CPU) devices. With 128, XLA's CPU runtime
 #: hung on 2 host devices (every thread idle, the result never ready) in 5 of 5 runs, at 128 and at 256
 #: environments per device; 64 ran every benchmark and 100 control steps in a row without a hang
-#: (``benchmarks/RESULTS.md``).
+#: (``benchmarks/RESULTS.md``). The cap is not a guarantee: a variant of the block solve (matrix-vector products
+#: only) hung at 64 too. ``python -m benchmarks.devices`` checks a program for it, with a watchdog.
 MAX_MESH_CHUNK = 64
 
 
