@@ -242,6 +242,21 @@ def test_pair_topology_rejects_irregular_grids(model):
         flex.pair_topology(tets, k, r, fm.n_layers, fm.n_per)
     with pytest.raises(ValueError, match="same number"):
         flex.pair_topology(tets[:-1], k[:-1], rest[:-1], fm.n_layers, fm.n_per)
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        flex.pair_topology(tets, -k, rest, fm.n_layers, fm.n_per)  # a stiffness no square root exists for
+
+
+def test_pair_root_squares_to_the_summed_stiffness(model):
+    """H's Gauss-Newton factor: R^T R = C for each layer pair, and pair_root holds sqrt(2) R sigma at each
+    vertex's edges (so that Z^T Z = 2 G^T C G, checked against autodiff in the Hessian tests below)."""
+    fm = model.flex
+    c = np.asarray(fm.pair_stiffness)
+    r = flex._square_root(c)
+    np.testing.assert_allclose(np.swapaxes(r, -1, -2) @ r, c, rtol=0, atol=1e-12 * np.abs(c).max())
+    st = flex._static(fm)
+    root_pad = np.pad(r, ((0, 0), (0, 0), (0, 1)))
+    np.testing.assert_allclose(np.asarray(fm.pair_root),
+                               np.sqrt(2.0) * root_pad[:, :, st["vert_edges"]] * st["vert_sign"], rtol=0, atol=0)
 
 
 # --------------------------------------------------------------------------- the matrix H
