@@ -36,21 +36,18 @@ def main() -> None:
 
     import jax
     import jax.numpy as jnp
-    import numpy as np
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from benchmarks.sim import DOWN, commands
+    from benchmarks.sim import DOWN, commands, env_mesh
     from mjx_dlo import sim
 
     model = sim.load()
     cmd = commands(args.batch, args.steps + 1)
-    mesh = Mesh(np.array(jax.devices()[: args.devices]), ("env",))
-    shard = NamedSharding(mesh, PartitionSpec("env"))
+    mesh, put = env_mesh(args.devices)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the chunk cap's warning: this script asks for what it measures
         move = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=args.chunk, mesh=mesh))
-        rest = jax.device_put(jax.vmap(lambda _: sim.init(model))(jnp.arange(args.batch)), shard)
-        quat = jax.device_put(jnp.broadcast_to(jnp.asarray(DOWN), (args.batch, 4)), shard)
+        rest = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(args.batch)))
+        quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (args.batch, 4)))
         last = [time.perf_counter()]
         done = threading.Event()
 
@@ -66,7 +63,7 @@ def main() -> None:
         for k in range(args.steps + 1):
             if k % args.reset == 0:
                 state = rest
-            state = jax.block_until_ready(move(state, jax.device_put(jnp.asarray(cmd[k]), shard), quat))
+            state = jax.block_until_ready(move(state, put(cmd[k]), quat))
             last[0] = time.perf_counter()
             if k == 0:
                 t0 = last[0]

@@ -42,6 +42,21 @@ def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
     return np.stack(out)
 
 
+def env_mesh(devices: int):
+    """(mesh, put): a 1-D mesh over the first ``devices`` devices (None for one) and a function that places an
+    array (or a pytree of them) with its leading (environment) axis split over it."""
+    import jax
+    import jax.numpy as jnp
+
+    if devices <= 1:
+        return None, lambda a: jax.tree.map(jnp.asarray, a)
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(jax.devices()[:devices]), ("env",))
+    shard = NamedSharding(mesh, PartitionSpec("env"))
+    return mesh, lambda a: jax.device_put(jax.tree.map(jnp.asarray, a), shard)
+
+
 def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
@@ -50,24 +65,14 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
 
     model = sim.load()
     cmd = commands(batch, steps + 1)
-    quat = jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4))
-    mesh = None
-    state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
-    if devices > 1:
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        mesh = Mesh(np.array(jax.devices()[:devices]), ("env",))
-        shard = NamedSharding(mesh, PartitionSpec("env"))
-        state = jax.device_put(state, shard)
-        quat = jax.device_put(quat, shard)
-    else:
-        shard = None
+    mesh, put = env_mesh(devices)
+    quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
+    state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
     if chunk:
         move = lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk, chord=chord, mesh=mesh)  # noqa: E731
     else:
         move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
     move = jax.jit(move)
-    put = (lambda a: jax.device_put(jnp.asarray(a), shard)) if shard else jnp.asarray
     t0 = time.perf_counter()
     state = move(state, put(cmd[0]), quat)
     jax.block_until_ready(state)
