@@ -78,12 +78,6 @@ def warp_worlds(backend, mjm, wm, nworld: int) -> WarpWorlds:
     return WarpWorlds(wm, wd, qpos, qvel, np.tile(backend.arm_q(s), (nworld, 1)))
 
 
-def max_speed(backend, qvel: np.ndarray) -> np.ndarray:
-    """(nworld,) speed of each world's fastest bar vertex, m/s."""
-    v = qvel[:, backend._vert_v].astype(np.float64).reshape(len(qvel), -1, 3)
-    return np.linalg.norm(v, axis=2).max(axis=1)
-
-
 def warp_move_tcp(backend, w: WarpWorlds, pos, quat, max_settle_steps: int, keep_stepping: bool = False) -> dict:
     """One control step for all worlds: host IK per world, the joint path sub-steps, then settle.
 
@@ -94,7 +88,6 @@ def warp_move_tcp(backend, w: WarpWorlds, pos, quat, max_settle_steps: int, keep
     Returns per-world ``steps`` (steps until the world first met the speed criterion after its path, as
     ``MujocoBackend.move_tcp`` counts them), ``settled``, ``rejected``, and ``batch_steps`` (steps the batch ran).
     """
-    import jax.numpy as jnp
     import mujoco_warp as mjw
     import warp as wp
 
@@ -107,17 +100,16 @@ def warp_move_tcp(backend, w: WarpWorlds, pos, quat, max_settle_steps: int, keep
     nsub = np.zeros(n_world, dtype=int)
     rejected = np.zeros(n_world, dtype=bool)
     for i in range(n_world):  # IK on the host, per world, as the backend does
-        res = backend._ik(jnp.asarray(q0[i]), jnp.asarray(pos[i]), jnp.asarray(quat[i]))
+        res, nsub[i] = backend.joint_path(q0[i], pos[i], quat[i])
         if not bool(res.ok):
             rejected[i] = True  # the arm stays; the world just keeps settling
             continue
         q1[i] = np.asarray(res.q)
-        nsub[i] = int(backend._nsub(jnp.asarray(q0[i]), jnp.asarray(q1[i])))
 
     h = float(backend.m.opt.timestep)
-    arm_q, arm_v = backend._arm_q, backend._arm_v
+    arm_q, arm_v = backend.arm_qpos, backend.arm_dofs
     frac = lambda k: (np.minimum(k, nsub) / np.maximum(nsub, 1))[:, None]  # noqa: E731  path fraction at step k
-    steps = np.where((nsub == 0) & (max_speed(backend, w.qvel) < backend.settle_tol), 0, -1)
+    steps = np.where((nsub == 0) & (backend.max_speed(w.qvel) < backend.settle_tol), 0, -1)
     snap_qpos, snap_qvel = w.qpos.copy(), w.qvel.copy()  # each world's state when it settled
     k = 0
     while np.any(steps < 0) and k < nsub.max() + max_settle_steps:
@@ -127,7 +119,7 @@ def warp_move_tcp(backend, w: WarpWorlds, pos, quat, max_settle_steps: int, keep
         mjw.step(w.m, w.d)
         wp.synchronize()
         w.qpos[:, arm_q], w.qvel[:, arm_v] = qk, 0.0
-        done = (steps < 0) & (k >= nsub) & (max_speed(backend, w.qvel) < backend.settle_tol)
+        done = (steps < 0) & (k >= nsub) & (backend.max_speed(w.qvel) < backend.settle_tol)
         steps[done] = k
         snap_qpos[done], snap_qvel[done] = w.qpos[done], w.qvel[done]
     if not keep_stepping:

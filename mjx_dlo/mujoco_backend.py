@@ -122,10 +122,11 @@ class MujocoBackend:
         self.m = m
         self.settle_tol = settle_tol
         self.max_settle_steps = max_settle_steps
-        self._arm_q = list(model.arm.qpos_adr)
-        self._arm_v = arm_dofs
+        #: qpos addresses of the arm's joints, their dof addresses, and the free bar vertices' dof addresses.
+        self.arm_qpos = list(model.arm.qpos_adr)
+        self.arm_dofs = arm_dofs
         dofs = vertex_dofs(model)
-        self._vert_v = dofs[dofs[:, 0] >= 0].reshape(-1)
+        self.vertex_dofs = dofs[dofs[:, 0] >= 0].reshape(-1)
         self._local = threading.local()
         self._threads = threads or os.cpu_count() or 1
         self._ik = jax.jit(lambda q, p, r: robot.ik(model.arm, q, p, r))
@@ -162,52 +163,61 @@ class MujocoBackend:
         return np.asarray(scene.feature_points(self.model, jnp.asarray(self.positions(state))))
 
     def arm_q(self, state: MjState) -> np.ndarray:
-        return state.qpos[self._arm_q].copy()
+        return state.qpos[self.arm_qpos].copy()
 
     # ------------------------------------------------------------------ control step
-    def _max_speed(self, d: mujoco.MjData) -> float:
-        return float(np.max(np.linalg.norm(d.qvel[self._vert_v].reshape(-1, 3), axis=1)))
+    def max_speed(self, qvel: np.ndarray) -> np.ndarray:
+        """Speed of the fastest bar vertex, m/s, for qvel (..., nv) (``mj_model``'s velocities): shape (...)."""
+        v = np.asarray(qvel)[..., self.vertex_dofs].astype(np.float64)
+        return np.linalg.norm(v.reshape(*v.shape[:-1], -1, 3), axis=-1).max(axis=-1)
+
+    def joint_path(self, q0: np.ndarray, pos, quat) -> tuple[robot.IKResult, int]:
+        """The arm's IK for a command from joint angles q0 (7,) and the number of joint-path sub-steps to it
+        (:func:`mjx_dlo.sim.joint_path_substeps`; 0 when the IK rejects the command)."""
+        res = self._ik(jnp.asarray(q0), jnp.asarray(pos), jnp.asarray(quat))
+        if not bool(res.ok):
+            return res, 0
+        return res, int(self._nsub(jnp.asarray(q0), res.q))
 
     def settle(self, state: MjState, d: mujoco.MjData | None = None) -> MjState:
         """Step with the arm still until the fastest vertex is below ``settle_tol``."""
         d = d or self._data()
         d.qpos[:], d.qvel[:] = state.qpos, state.qvel
         steps, warn0 = self._settle(d), _warnings(d)
-        return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=self._max_speed(d) < self.settle_tol,
+        return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=self.max_speed(d.qvel) < self.settle_tol,
                        warnings=_warnings(d) - warn0)
 
     def _settle(self, d: mujoco.MjData) -> int:
-        q = d.qpos[self._arm_q].copy()
+        q = d.qpos[self.arm_qpos].copy()
         for k in range(self.max_settle_steps):
-            if self._max_speed(d) < self.settle_tol:
+            if self.max_speed(d.qvel) < self.settle_tol:
                 return k
-            d.qvel[self._arm_v] = 0.0
+            d.qvel[self.arm_dofs] = 0.0
             mujoco.mj_step(self.m, d)
-            d.qpos[self._arm_q], d.qvel[self._arm_v] = q, 0.0
+            d.qpos[self.arm_qpos], d.qvel[self.arm_dofs] = q, 0.0
         return self.max_settle_steps
 
     def move_tcp(self, state: MjState, pos, quat) -> MjState:
         """Move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz along the joint-space path and settle."""
         pos, quat = sim.check_command(pos, quat)
         d = self._data()
-        q0 = state.qpos[self._arm_q]
-        res = self._ik(jnp.asarray(q0), jnp.asarray(pos), jnp.asarray(quat))
+        q0 = state.qpos[self.arm_qpos]
+        res, n = self.joint_path(q0, pos, quat)
         if not bool(res.ok):
             return dataclasses.replace(state, rejected=True, reason=int(res.reason), steps=0)
         q1 = np.asarray(res.q)
-        n = int(self._nsub(jnp.asarray(q0), jnp.asarray(q1)))
         d.qpos[:], d.qvel[:] = state.qpos, state.qvel
         warn0 = _warnings(d)
         h = self.m.opt.timestep
         q_prev = q0.copy()
         for k in range(1, n + 1):
             qk = q0 + k / n * (q1 - q0)
-            d.qpos[self._arm_q], d.qvel[self._arm_v] = q_prev, (qk - q_prev) / h
+            d.qpos[self.arm_qpos], d.qvel[self.arm_dofs] = q_prev, (qk - q_prev) / h
             mujoco.mj_step(self.m, d)
-            d.qpos[self._arm_q], d.qvel[self._arm_v] = qk, 0.0
+            d.qpos[self.arm_qpos], d.qvel[self.arm_dofs] = qk, 0.0
             q_prev = qk
         steps = n + self._settle(d)
-        settled = self._max_speed(d) < self.settle_tol
+        settled = self.max_speed(d.qvel) < self.settle_tol
         finite = bool(np.all(np.isfinite(d.qpos)))
         if not finite:
             return dataclasses.replace(state, rejected=True, reason=len(robot.REASONS), steps=steps, settled=False)

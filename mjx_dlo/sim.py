@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -150,10 +151,23 @@ def move_tcp(
       max_iter: Newton iteration budget per sub-step.
       chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
     """
-    path = _plan(model, state, pos, quat, max_substep, max_subrot, max_substeps, max_iter)
-    body = _newton_body(model, path, xtol, xtol_path, chord)
+    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, xtol_path, max_iter, chord)
+    path = _plan(model, state, pos, quat, opts)
+    body = _newton_body(model, path, opts)
     c = jax.lax.while_loop(lambda c: _active(path, c), body, _start(model, state, path))
     return _finish(model, state, path, c)
+
+
+class _Settle(NamedTuple):
+    """The path and Newton options of :func:`move_tcp` and :func:`move_tcp_batch` (static)."""
+
+    max_substep: float
+    max_subrot: float
+    max_substeps: int
+    xtol: float
+    xtol_path: float
+    max_iter: int
+    chord: int
 
 
 @struct.dataclass
@@ -167,12 +181,13 @@ class _Path:
     budget: jax.Array
 
 
-def _plan(model, state, pos, quat, max_substep, max_subrot, max_substeps, max_iter) -> _Path:
+def _plan(model, state, pos, quat, opts: _Settle) -> _Path:
     pos = jnp.asarray(pos, jnp.float64)
     quat = jnp.asarray(quat, jnp.float64)
     res = robot.ik(model.arm, state.q, pos, quat)
-    n = jnp.where(res.ok, joint_path_substeps(model, state.q, res.q, max_substep, max_subrot, max_substeps), 0)
-    return _Path(ik=res, q0=state.q, q1=res.q, n=n, budget=max_iter * n)
+    n = joint_path_substeps(model, state.q, res.q, opts.max_substep, opts.max_subrot, opts.max_substeps)
+    n = jnp.where(res.ok, n, 0)
+    return _Path(ik=res, q0=state.q, q1=res.q, n=n, budget=opts.max_iter * n)
 
 
 def _pose_at(model, path: _Path, k):
@@ -199,15 +214,15 @@ def _active(path: _Path, c: _Carry) -> jax.Array:
     return (c[0] <= path.n) & (c[3] < path.budget)
 
 
-def _newton_body(model: SceneModel, path: _Path, xtol: float, xtol_path: float, chord: int):
+def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
     """One Newton iteration of the flat loop over the path's sub-steps (carry -> carry)."""
     fm = model.flex
 
     def body(c: _Carry) -> _Carry:
         k, x, x_prev, it, shift, failed_before = c
         p, r = _pose_at(model, path, k)
-        x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift, chord)
-        conv = step <= jnp.where(k == path.n, xtol, xtol_path)
+        x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift, opts.chord)
+        conv = step <= jnp.where(k == path.n, opts.xtol, opts.xtol_path)
         advance = conv & (k < path.n)
         x_next = jnp.where(advance, 2.0 * x_new - x_prev, x_new)
         return (
@@ -282,40 +297,41 @@ def move_tcp_batch(
     makes N host devices, one thread each; XLA runs these small operations on one core per device.
     On host (CPU) devices the chunk is capped at :data:`MAX_MESH_CHUNK`, with a warning (:func:`mesh_chunk`).
     """
+    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, xtol_path, max_iter, chord)
     if mesh is not None and mesh.size > 1:
-        chunk = mesh_chunk(chunk, mesh)
         spec = PartitionSpec(mesh.axis_names[0])
-        local = functools.partial(
-            move_tcp_batch, model, chunk=chunk, inner=inner, max_substep=max_substep, max_subrot=max_subrot,
-            max_substeps=max_substeps, xtol=xtol, xtol_path=xtol_path, max_iter=max_iter, chord=chord)
+        local = functools.partial(_packed, model, opts, mesh_chunk(chunk, mesh), inner)
         return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)(
             states, pos, quat)
+    return _packed(model, opts, chunk, inner, states, pos, quat)
+
+
+def _packed(model: SceneModel, opts: _Settle, chunk: int, inner: int, states: SimState, pos, quat) -> SimState:
+    """The body of :func:`move_tcp_batch` on one device."""
     n_env = states.x.shape[0]
-    path = jax.vmap(lambda s, p, q: _plan(model, s, p, q, max_substep, max_subrot, max_substeps, max_iter))(
-        states, pos, quat)
+    path = jax.vmap(lambda s, p, q: _plan(model, s, p, q, opts))(states, pos, quat)
     carry = jax.vmap(lambda s, pa: _start(model, s, pa))(states, path)
     sizes = chunk_sizes(chunk, n_env)
 
     def masked(pa, c):
-        new = _newton_body(model, pa, xtol, xtol_path, chord)(c)
-        on = _active(pa, c)
+        new, on = _newton_body(model, pa, opts)(c), _active(pa, c)
         return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, c)
 
-    def n_active(carry):
-        return jnp.sum(jax.vmap(_active)(path, carry))
-
-    def round_(size, carry):
-        order = jnp.argsort(~jax.vmap(_active)(path, carry), stable=True)  # the active environments first
-        idx = order[:size].astype(jnp.int32)
+    def round_(size, loop):
+        carry, on = loop  # on: (n_env,) bool, the environments still iterating
+        idx = jnp.argsort(~on, stable=True)[:size].astype(jnp.int32)  # the active environments first
         sub_path, sub = jax.tree.map(lambda a: a[idx], (path, carry))
         sub = jax.lax.fori_loop(0, inner, lambda _, c: jax.vmap(masked)(sub_path, c), sub)
-        return jax.tree.map(lambda a, b: a.at[idx].set(b), carry, sub)
+        carry = jax.tree.map(lambda a, b: a.at[idx].set(b), carry, sub)
+        return carry, on.at[idx].set(jax.vmap(_active)(sub_path, sub))
 
     # Rounds of the largest chunk while the environments still iterating fill it, then of the next smaller
     # one, down to the smallest, which runs until none is left (the active count only falls).
+    loop = (carry, jax.vmap(_active)(path, carry))
     for size in reversed(sizes):
         least = size if size != sizes[0] else 1
-        carry = jax.lax.while_loop(lambda c, m=least: n_active(c) >= m, functools.partial(round_, size), carry)
+        loop = jax.lax.while_loop(lambda lp, m=least: jnp.sum(lp[1]) >= m, functools.partial(round_, size), loop)
+    carry = loop[0]
     return jax.vmap(lambda s, pa, c: _finish(model, s, pa, c))(states, path, carry)
 
 

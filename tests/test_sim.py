@@ -285,6 +285,24 @@ def test_mujoco_backend_rejects(model):
         ref.move_tcp(st, [0.5, 0.0, 0.4], [1.0, 0.0, 0.0])
 
 
+def test_mujoco_backend_joint_path_and_speed(model):
+    """The backend's public pieces of a control step (used by benchmarks/warp.py): the IK and sub-step count
+    of a command, and the fastest vertex speed of a batch of velocities."""
+    ref = sim.MujocoBackend(model)
+    st = ref.init()
+    res, n = ref.joint_path(ref.arm_q(st), [2.0, 0.0, 0.5], down_quat())
+    assert not bool(res.ok) and n == 0
+    target = np.asarray(sim.init(model).tcp_pos) + [0.0, 0.04, -0.03]  # 5 cm: 4 sub-steps of <= 1.5 cm
+    res, n = ref.joint_path(ref.arm_q(st), target, down_quat())
+    assert bool(res.ok) and n == 4
+    np.testing.assert_allclose(np.asarray(robot.tcp_pose(model.arm, res.q)[0]), target, atol=1e-3)
+    qvel = np.zeros((2, ref.m.nv))
+    qvel[1, ref.vertex_dofs[6:8]] = [3.0, 4.0]  # one vertex (3 dofs each) moving at 5 m/s
+    qvel[:, ref.arm_dofs] = 100.0  # the arm's speed does not count
+    np.testing.assert_allclose(ref.max_speed(qvel), [0.0, 5.0])
+    assert ref.max_speed(qvel[1]).shape == ()
+
+
 def test_bad_input():
     with pytest.raises(FileNotFoundError):
         sim.load(scene_path="/nonexistent.xml")
