@@ -253,10 +253,14 @@ def test_pair_root_squares_to_the_summed_stiffness(model):
     c = np.asarray(fm.pair_stiffness)
     r = flex._square_root(c)
     np.testing.assert_allclose(np.swapaxes(r, -1, -2) @ r, c, rtol=0, atol=1e-12 * np.abs(c).max())
+    # In pair_root's layout (an edge slot m at each vertex a): the root's columns at two slots multiply to
+    # 2 C between their edges, times the edges' signs at the two vertices (zero at padding slots).
     st = flex._static(fm)
-    root_pad = np.pad(r, ((0, 0), (0, 0), (0, 1)))
-    np.testing.assert_allclose(np.asarray(fm.pair_root),
-                               np.sqrt(2.0) * root_pad[:, :, st["vert_edges"]] * st["vert_sign"], rtol=0, atol=0)
+    gram = np.einsum("pkam,pkbn->pambn", np.asarray(fm.pair_root), np.asarray(fm.pair_root))
+    c_pad = np.pad(c, ((0, 0), (0, 1), (0, 1)))  # edge ne: the padding slots' edge
+    ids, sign = st["vert_edges"], st["vert_sign"]
+    want = 2.0 * c_pad[:, ids[:, :, None, None], ids[None, None]] * sign[:, :, None, None] * sign[None, None]
+    np.testing.assert_allclose(gram, want, rtol=0, atol=1e-12 * np.abs(c).max())
 
 
 # --------------------------------------------------------------------------- the matrix H
