@@ -32,16 +32,15 @@ from benchmarks.sim import DOWN, commands
 BINS = ((0, 6), (7, 12), (13, 100))
 
 
-def run_jax(n_env: int, steps: int, **settle) -> tuple[dict, dict, float]:
-    """The random walk in JAX: (start states, end states) of every control step, stacked (steps * n_env, ...),
-    and the seconds the timed steps took (the first, compiling call excluded)."""
+def run_jax(model, cmd: np.ndarray, **settle) -> tuple[dict, dict, float]:
+    """The random walk ``cmd`` (steps, n_env, 3) in JAX: (start states, end states) of every control step,
+    stacked (steps * n_env, ...), and the seconds the timed steps took (the first, compiling call excluded)."""
     import jax
     import jax.numpy as jnp
 
     from mjx_dlo import sim
 
-    model = sim.load()
-    cmd = commands(n_env, steps)
+    steps, n_env = cmd.shape[:2]
     quat = jnp.broadcast_to(jnp.asarray(DOWN), (n_env, 4))
     state = jax.vmap(lambda _: sim.init(model))(jnp.arange(n_env))
     move = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, **settle))
@@ -57,13 +56,12 @@ def run_jax(n_env: int, steps: int, **settle) -> tuple[dict, dict, float]:
     return stack(starts), stack(ends), wall
 
 
-def run_mujoco(starts, cmd: np.ndarray, timestep: float, settle_tol: float) -> tuple[np.ndarray, dict]:
-    """MuJoCo C from each recorded start: feature points (n, 4, 3) m and a summary."""
+def run_mujoco(model, starts, cmd: np.ndarray, timestep: float, settle_tol: float) -> tuple[np.ndarray, dict]:
+    """MuJoCo C from each recorded start, commands ``cmd`` (n, 3): feature points (n, 4, 3) m and a summary."""
     import jax
 
     from mjx_dlo import sim
 
-    model = sim.load()
     ref = sim.MujocoBackend(model, timestep=timestep, settle_tol=settle_tol)
     n = len(cmd)
     init = [ref.from_sim(jax.tree.map(lambda a, i=i: a[i], starts)) for i in range(n)]
@@ -106,10 +104,11 @@ def main() -> None:
     from mjx_dlo import scene, sim
 
     settle = {k: v for k, v in (("xtol_path", args.xtol_path), ("chord", args.chord)) if v is not None}
-    starts, ends, wall = run_jax(args.envs, args.steps, **settle)
-    cmd = commands(args.envs, args.steps).reshape(-1, 3)
-    mj_feats, mj = run_mujoco(starts, cmd, args.mujoco_timestep, args.settle_tol)
     model = sim.load()
+    walk = commands(args.envs, args.steps)
+    starts, ends, wall = run_jax(model, walk, **settle)
+    cmd = walk.reshape(-1, 3)
+    mj_feats, mj = run_mujoco(model, starts, cmd, args.mujoco_timestep, args.settle_tol)
     feats = np.asarray(jax.vmap(lambda x: scene.feature_points(model, x))(ends.x))
     dist = np.linalg.norm(feats - mj_feats, axis=-1).max(axis=-1)
     it = np.asarray(ends.iterations)

@@ -168,7 +168,7 @@ class MujocoBackend:
     # ------------------------------------------------------------------ control step
     def max_speed(self, qvel: np.ndarray) -> np.ndarray:
         """Speed of the fastest bar vertex, m/s, for qvel (..., nv) (``mj_model``'s velocities): shape (...)."""
-        v = np.asarray(qvel)[..., self.vertex_dofs].astype(np.float64)
+        v = np.asarray(qvel)[..., self.vertex_dofs].astype(np.float64, copy=False)
         return np.linalg.norm(v.reshape(*v.shape[:-1], -1, 3), axis=-1).max(axis=-1)
 
     def joint_path(self, q0: np.ndarray, pos, quat) -> tuple[robot.IKResult, int]:
