@@ -183,7 +183,7 @@ def _pair_static(pair_edges: tuple, tet_edges: tuple, n_per: int) -> dict[str, n
     tet = np.array(tet_edges, dtype=np.int32)
     to_edge = np.zeros((tet.size, ne))  # sums per-tet-edge values onto the pair's edges
     to_edge[np.arange(tet.size), tet.reshape(-1)] = 1.0
-    return {"e0": e[:, 0], "e1": e[:, 1], "inc": inc, "outer": np.einsum("ea,eb->eab", inc, inc),
+    return {"inc": inc, "outer": np.einsum("ea,eb->eab", inc, inc),
             "vert_edges": vert_edges, "vert_sign": vert_sign, "tet": tet, "to_edge": to_edge}
 
 
@@ -193,10 +193,11 @@ def _static(fm: FlexModel) -> dict[str, np.ndarray]:
 
 def _pair_edge_vectors(fm: FlexModel, x: jax.Array) -> jax.Array:
     """g_e = x_e0 - x_e1 of every layer pair's edges: (n_layers - 1, ne, 3), m."""
-    st = _static(fm)
     xl = x.reshape(fm.n_layers, fm.n_per, 3)
     xp = jnp.concatenate([xl[:-1], xl[1:]], axis=1)  # (pairs, 2 n_per, 3)
-    return xp[:, st["e0"]] - xp[:, st["e1"]]
+    # Static slices, not an index gather: XLA's CPU fusion emitters compile the gather into a separate
+    # transposed copy, which made the elastic force 2x slower (benchmarks/RESULTS.md, seventh session).
+    return jnp.stack([xp[:, a] - xp[:, b] for a, b in fm.pair_edges], axis=1)
 
 
 def _pair_strain(fm: FlexModel, g: jax.Array) -> jax.Array:
