@@ -199,7 +199,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256, 1024])
     ap.add_argument("--steps", type=int, default=5, help="timed control steps per batch size")
     ap.add_argument("--mujoco-envs", type=int, default=16, help="environments for MuJoCo C")
-    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5])
+    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0])
     ap.add_argument("--devices", type=int, default=1,
                     help="also run move_tcp_batch split over N host devices (one thread each)")
     ap.add_argument("--chunk", type=int, default=64, help="also run sim.move_tcp_batch with this chunk size")

@@ -279,6 +279,7 @@ def move_tcp_batch(
     max_iter: int = 40,
     chord: int = 1,
     mesh: Mesh | None = None,
+    max_batch: int | None = None,
 ) -> SimState:
     """:func:`move_tcp` for a batch (leading axis of ``states``, ``pos`` (n, 3), ``quat`` (n, 4)), with the
     Newton iterations of the environments still settling packed into chunks.
@@ -296,14 +297,38 @@ def move_tcp_batch(
     its own share with no communication. On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
     makes N host devices, one thread each; XLA runs these small operations on one core per device.
     On host (CPU) devices the chunk is capped at :data:`MAX_MESH_CHUNK`, with a warning (:func:`mesh_chunk`).
+
+    ``max_batch``: settle at most this many environments at a time on each device, one slice after another
+    (each slice packed as above; the result is the same). Default: :data:`MAX_MESH_BATCH` when ``mesh`` spans
+    several host devices, where larger shares have hung XLA's CPU runtime; otherwise the whole batch at once.
     """
     opts = _Settle(max_substep, max_subrot, max_substeps, xtol, xtol_path, max_iter, chord)
     if mesh is not None and mesh.size > 1:
         spec = PartitionSpec(mesh.axis_names[0])
-        local = functools.partial(_packed, model, opts, mesh_chunk(chunk, mesh), inner)
+        cap = max_batch if max_batch is not None else (MAX_MESH_BATCH if _host_devices(mesh) else None)
+        local = functools.partial(_sliced, model, opts, mesh_chunk(chunk, mesh), inner, cap)
         return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)(
             states, pos, quat)
-    return _packed(model, opts, chunk, inner, states, pos, quat)
+    return _sliced(model, opts, chunk, inner, max_batch, states, pos, quat)
+
+
+def _sliced(model: SceneModel, opts: _Settle, chunk: int, inner: int, cap: int | None, states: SimState, pos,
+            quat) -> SimState:
+    """:func:`_packed` on slices of at most ``cap`` environments, one after another (``lax.map``): the batch
+    is cut into k = ceil(n / cap) equal slices, padded with copies of the last environment (dropped after)."""
+    n = states.x.shape[0]
+    if cap is None or n <= cap:
+        return _packed(model, opts, chunk, inner, states, pos, quat)
+    if cap < 1:
+        raise ValueError(f"max_batch must be at least 1, got {cap}")
+    k = -(-n // cap)
+    m = -(-n // k)
+    args = (states, pos, quat)
+    if k * m > n:
+        args = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], k * m - n, axis=0)]), args)
+    args = jax.tree.map(lambda a: a.reshape(k, m, *a.shape[1:]), args)
+    out = jax.lax.map(lambda a: _packed(model, opts, chunk, inner, *a), args)
+    return jax.tree.map(lambda a: a.reshape(k * m, *a.shape[2:])[:n], out)
 
 
 def _packed(model: SceneModel, opts: _Settle, chunk: int, inner: int, states: SimState, pos, quat) -> SimState:
@@ -343,10 +368,20 @@ def _packed(model: SceneModel, opts: _Settle, chunk: int, inner: int, states: Si
 MAX_MESH_CHUNK = 64
 
 
+#: Most environments :func:`move_tcp_batch` settles at a time on each of several host (CPU) devices. With 512
+#: per device (1024 on 2 host devices, chunk 64) XLA's CPU runtime hung (every thread idle) in 5 of 5 runs
+#: today; 256 per device ran, and 512 per device as two slices of 256 ran, at 2048 too (``benchmarks/RESULTS.md``).
+MAX_MESH_BATCH = 256
+
+
+def _host_devices(mesh: Mesh) -> bool:
+    """``mesh`` spans several devices, all of them CPU (host) devices."""
+    return mesh.size > 1 and all(d.platform == "cpu" for d in np.asarray(mesh.devices).reshape(-1))
+
+
 def mesh_chunk(chunk: int, mesh: Mesh) -> int:
     """``chunk``, capped at :data:`MAX_MESH_CHUNK` (with a warning) when ``mesh`` spans several CPU devices."""
-    cpu = all(d.platform == "cpu" for d in np.asarray(mesh.devices).reshape(-1))
-    if cpu and mesh.size > 1 and chunk > MAX_MESH_CHUNK:
+    if _host_devices(mesh) and chunk > MAX_MESH_CHUNK:
         warnings.warn(f"move_tcp_batch: chunk={chunk} on {mesh.size} host devices is capped at {MAX_MESH_CHUNK} "
                       "(larger chunks have hung XLA's CPU runtime; see sim.MAX_MESH_CHUNK)", stacklevel=3)
         return MAX_MESH_CHUNK

@@ -402,14 +402,21 @@ mesh = Mesh(np.array(jax.devices()[:2]), ("env",))
 one = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=4))(s0, pos, quat)
 put = lambda a: jax.device_put(a, NamedSharding(mesh, PartitionSpec("env")))
 two = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=4, mesh=mesh))(put(s0), put(pos), put(quat))
+# 8 environments per device in slices of at most 3: 3 slices of 3, the last padded with a copy
+three = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=4, mesh=mesh, max_batch=3))(
+    put(s0), put(pos), put(quat))
+same = lambda a: bool(np.all(np.asarray(one.iterations) == np.asarray(a.iterations)))
+diff = lambda a: float(np.max(np.abs(np.asarray(one.x) - np.asarray(a.x))))
 print(json.dumps({"devices": len(two.x.sharding.device_set), "iters": np.asarray(one.iterations).tolist(),
-                  "same_iters": bool(np.all(np.asarray(one.iterations) == np.asarray(two.iterations))),
-                  "diff": float(np.max(np.abs(np.asarray(one.x) - np.asarray(two.x))))}))
+                  "same_iters": same(two), "diff": diff(two), "sliced_same_iters": same(three),
+                  "sliced_diff": diff(three),
+                  "sliced_q": float(np.max(np.abs(np.asarray(one.q) - np.asarray(three.q))))}))
 """
 
 
 def test_move_tcp_batch_over_two_devices():
-    """With a device mesh each device packs and settles its own share: the same result as one device."""
+    """With a device mesh each device packs and settles its own share: the same result as one device, also
+    when each share is settled in slices (``max_batch``, as on host devices past sim.MAX_MESH_BATCH)."""
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PYTHONPATH": str(root)}
     r = subprocess.run([sys.executable, "-c", TWO_DEVICES], cwd=root, env=env, capture_output=True, text=True,
@@ -418,3 +425,5 @@ def test_move_tcp_batch_over_two_devices():
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["devices"] == 2 and out["same_iters"] and len(set(out["iters"])) > 1
     assert out["diff"] < 1e-12, out
+    # settled in slices of at most max_batch environments per device: the same result again
+    assert out["sliced_same_iters"] and out["sliced_diff"] < 1e-12 and out["sliced_q"] < 1e-12, out
