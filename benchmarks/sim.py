@@ -5,8 +5,9 @@ gripper pointing down) followed by settling the bar. Both engines run the same r
 MuJoCo's C engine runs one environment per thread on all cores, settling until the fastest vertex is below
 1e-4 m/s, with the fastest timestep of a small sweep whose settled feature points stay within 0.1 mm of
 the JAX equilibrium (median over environments; an environment whose bar buckled to the other side, more
-than 1 cm away, is counted, not averaged). Also reported: compile time, Newton iterations, peak memory
-(in a subprocess per batch size), and a profile of one Newton iteration.
+than 1 cm away, is counted, not averaged). MuJoCo runs that setting again after the JAX rows, and the faster
+of its two runs sets the ratios (the machine's speed drifts). Also reported: compile time, Newton iterations,
+peak memory (in a subprocess per batch size), and a profile of one Newton iteration.
 
     python -m benchmarks.sim                      # the full table (a few minutes on 2 cores)
     python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
@@ -124,6 +125,7 @@ def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> tuple
     del jnp
     return {
         "engine": f"mujoco C ({threads} threads, h={timestep:g} s)",
+        "timestep_s": timestep,
         "batch": n_env,
         "ctrl_steps_per_s": n_env * steps / wall,
         "mj_steps_per_ctrl": float(np.mean(nsteps)),
@@ -259,6 +261,15 @@ def main() -> None:
             row["ratio_vs_mujoco"] = row["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
             print(json.dumps(row), flush=True)
             rows.append(row)
+    # The machine's speed drifts: MuJoCo C runs again after the JAX rows, and the faster of its two runs sets
+    # every ratio (the conservative choice for the JAX engine).
+    again, _ = bench_mujoco(args.mujoco_envs, args.steps, best["timestep_s"], threads)
+    best["ctrl_steps_per_s_runs"] = [best["ctrl_steps_per_s"], again["ctrl_steps_per_s"]]
+    best["ctrl_steps_per_s"] = max(best["ctrl_steps_per_s_runs"])
+    print(f"MuJoCo C again at h={best['timestep_s']:g} s: {again['ctrl_steps_per_s']:.1f} control steps/s "
+          f"(first run {best['ctrl_steps_per_s_runs'][0]:.1f}); ratios use the faster", flush=True)
+    for r in rows[1:]:
+        r["ratio_vs_mujoco"] = r["ctrl_steps_per_s"] / best["ctrl_steps_per_s"]
     try:
         import mujoco_warp  # noqa: F401
 
