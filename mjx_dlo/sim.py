@@ -316,11 +316,11 @@ def _sliced(model: SceneModel, opts: _Settle, chunk: int, inner: int, cap: int |
             quat) -> SimState:
     """:func:`_packed` on slices of at most ``cap`` environments, one after another (``lax.map``): the batch
     is cut into k = ceil(n / cap) equal slices, padded with copies of the last environment (dropped after)."""
+    if cap is not None and cap < 1:
+        raise ValueError(f"max_batch must be at least 1, got {cap}")
     n = states.x.shape[0]
     if cap is None or n <= cap:
         return _packed(model, opts, chunk, inner, states, pos, quat)
-    if cap < 1:
-        raise ValueError(f"max_batch must be at least 1, got {cap}")
     k = -(-n // cap)
     m = -(-n // k)
     args = (states, pos, quat)
@@ -369,8 +369,9 @@ MAX_MESH_CHUNK = 64
 
 
 #: Most environments :func:`move_tcp_batch` settles at a time on each of several host (CPU) devices. With 512
-#: per device (1024 on 2 host devices, chunk 64) XLA's CPU runtime hung (every thread idle) in 5 of 5 runs
-#: today; 256 per device ran, and 512 per device as two slices of 256 ran, at 2048 too (``benchmarks/RESULTS.md``).
+#: per device (1024 on 2 host devices, chunk 64) XLA's CPU runtime hung, every thread idle, in each of 8 runs
+#: (with and without several XLA flags); 256 per device ran, and so did 512 and 1024 per device settled in
+#: slices of 256 (``benchmarks/RESULTS.md``, seventh session).
 MAX_MESH_BATCH = 256
 
 

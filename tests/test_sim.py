@@ -323,6 +323,13 @@ def test_bad_input():
         sim.check_command(np.zeros((2, 3)), np.ones((2, 4)), batch_shape=(3,))
 
 
+def test_move_tcp_batch_rejects_a_nonpositive_max_batch(model):
+    states = batch(sim.init(model), 2)
+    pos, quat = jnp.broadcast_to(states.tcp_pos[0], (2, 3)), jnp.broadcast_to(states.tcp_quat[0], (2, 4))
+    with pytest.raises(ValueError, match="max_batch"):
+        sim.move_tcp_batch(model, states, pos, quat, max_batch=0)
+
+
 # --------------------------------------------------------------------------- variants
 
 
