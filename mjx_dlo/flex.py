@@ -192,17 +192,26 @@ def _static(fm: FlexModel) -> dict[str, np.ndarray]:
 
 
 def _pair_edge_vectors(fm: FlexModel, x: jax.Array) -> jax.Array:
-    """g_e = x_e0 - x_e1 of every layer pair's edges: (n_layers - 1, ne, 3), m."""
-    xl = x.reshape(fm.n_layers, fm.n_per, 3)
-    xp = jnp.concatenate([xl[:-1], xl[1:]], axis=1)  # (pairs, 2 n_per, 3)
+    """g_e = x_e0 - x_e1 of every layer pair's edges, coordinate-major: (3, n_layers - 1, ne), m.
+
+    Coordinate-major (x (nvert, 3) -> (3, ...)) so that the dot products over the 3 coordinates are sums of
+    three arrays, not reductions over a minor axis of length 3, which XLA's CPU backend compiles into slow
+    library reductions (``benchmarks/RESULTS.md``, eighth session)."""
+    xl = x.T.reshape(3, fm.n_layers, fm.n_per)
+    xp = jnp.concatenate([xl[:, :-1], xl[:, 1:]], axis=2)  # (3, pairs, 2 n_per)
     # Static slices, not an index gather: XLA's CPU fusion emitters compile the gather into a separate
     # transposed copy, which made the elastic force 2x slower (benchmarks/RESULTS.md, seventh session).
-    return jnp.stack([xp[:, a] - xp[:, b] for a, b in fm.pair_edges], axis=1)
+    return jnp.stack([xp[:, :, a] - xp[:, :, b] for a, b in fm.pair_edges], axis=2)
+
+
+def _dot3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Dot products over the leading (coordinate) axis of length 3: (3, ...) x (3, ...) -> (...)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _pair_strain(fm: FlexModel, g: jax.Array) -> jax.Array:
     """s_e = |g_e|^2 - L0_e^2: (pairs, ne), m^2."""
-    return jnp.sum(g * g, axis=-1) - fm.pair_rest_sq
+    return _dot3(g, g) - fm.pair_rest_sq
 
 
 def _pair_tension(fm: FlexModel, s: jax.Array) -> jax.Array:
@@ -211,11 +220,12 @@ def _pair_tension(fm: FlexModel, s: jax.Array) -> jax.Array:
 
 
 def _pair_forces(fm: FlexModel, w: jax.Array, g: jax.Array) -> jax.Array:
-    """Vertex forces (nvert, 3) of edge forces -w_e g_e on e0 and +w_e g_e on e1; w (pairs, ne)."""
-    fp = -jnp.einsum("pe,ea,pej->paj", w, _static(fm)["inc"], g)  # (pairs, 2 n_per, 3)
+    """Vertex forces (nvert, 3) of edge forces -w_e g_e on e0 and +w_e g_e on e1; w (pairs, ne), g as
+    :func:`_pair_edge_vectors`."""
+    fp = -jnp.einsum("pe,ea,jpe->jpa", w, _static(fm)["inc"], g)  # (3, pairs, 2 n_per)
     n = fm.n_per
-    f = jnp.pad(fp[:, :n], ((0, 1), (0, 0), (0, 0))) + jnp.pad(fp[:, n:], ((1, 0), (0, 0), (0, 0)))
-    return f.reshape(-1, 3)
+    f = jnp.pad(fp[:, :, :n], ((0, 0), (0, 1), (0, 0))) + jnp.pad(fp[:, :, n:], ((0, 0), (1, 0), (0, 0)))
+    return f.reshape(3, -1).T
 
 
 def _edges(fm: FlexModel, x: jax.Array) -> jax.Array:
@@ -248,8 +258,8 @@ def damping_force(fm: FlexModel, x: jax.Array, v: jax.Array) -> jax.Array:
     """Rayleigh damping force (nvert, 3) N at positions x (m), velocities v (m/s); equals ``d.qfrc_damper``."""
     g = _pair_edge_vectors(fm, x)
     dv = _pair_edge_vectors(fm, v)
-    length = jnp.sqrt(jnp.sum(g * g, axis=-1))
-    ldot = jnp.sum(g * dv, axis=-1) / length
+    length = jnp.sqrt(_dot3(g, g))
+    ldot = _dot3(g, dv) / length
     sd = fm.damping * (2.0 * length * ldot - fm.timestep * ldot**2)
     return _pair_forces(fm, _pair_tension(fm, sd), g)
 
@@ -277,8 +287,8 @@ def _line_energy(fm: FlexModel, x: jax.Array, g: jax.Array, t: jax.Array, dx: ja
     """
     dg = _pair_edge_vectors(fm, dx)
     s0 = _pair_strain(fm, g)
-    s1 = 2.0 * jnp.sum(g * dg, axis=-1)
-    s2 = jnp.sum(dg * dg, axis=-1)
+    s1 = 2.0 * _dot3(g, dg)
+    s2 = _dot3(dg, dg)
     k1 = _pair_tension(fm, s1)
     k2 = _pair_tension(fm, s2)
     weight = fm.mass[:, None] * fm.gravity[None, :]
@@ -307,15 +317,17 @@ def hessian_blocks(
     tau_e the geometric coefficient (T_e = (C s)_e for the exact Hessian). The Gauss-Newton part is
     2 G^T C G = Z^T Z with G_e = sigma_e^T (x) g_e^T and Z = sqrt(2) R G (R^T R = C, constant, from load:
     ``FlexModel.pair_root``). Z is one sparse contraction over the edges at each vertex (Z_k,b = sum_{f at b}
-    sqrt(2) R_kf sigma_f g_f) and Z^T Z one batched matrix product per layer pair: no per-tet 12 x 12 blocks,
-    no assembly, no gathered intermediate.
+    sqrt(2) R_kf sigma_f g_f), split into the columns of the pair's lower and upper layer, Z = [Z_lo Z_up].
+    A free layer's diagonal block is then one Gram product of the two pairs' Z stacked, [Z_up(below);
+    Z_lo(above)]^T [...], and an off-diagonal block Z_lo^T Z_up of one pair: no per-tet 12 x 12 blocks, no
+    assembly, and no pair block that is not needed (:func:`_gram`).
 
     Returns:
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
       upper: (n_free_layers - 1, 3 n_per, 3 n_per) blocks H[k, k+1] (H[k+1, k] is their transpose).
     """
     st = _static(fm)
-    nb, n_pairs, nv = fm.block, fm.n_layers - 1, 2 * fm.n_per
+    n, nb, n_pairs = fm.n_per, fm.block, fm.n_layers - 1
     g = _pair_edge_vectors(fm, x)
     s = _pair_strain(fm, g)
     if isinstance(compressive, (int, float)) and compressive == 1.0:
@@ -325,14 +337,31 @@ def hessian_blocks(
         t = jnp.einsum("ptef,ptf->pte", kt, s[:, st["tet"]])  # the tets' own tensions
         tg = jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
         tau = tg.reshape(n_pairs, -1) @ st["to_edge"]
-    gpad = jnp.pad(g, ((0, 0), (0, 1), (0, 0)))
-    z = jnp.einsum("pkbm,pbmj->pkbj", fm.pair_root, gpad[:, st["vert_edges"]])  # (pairs, ne, 2 n_per, 3)
-    z = z.reshape(n_pairs, -1, nv * 3)
-    h = jnp.einsum("pka,pkb->pab", z, z).reshape(n_pairs, nv, 3, nv, 3)
-    geo = jnp.einsum("pe,eab->pab", tau, st["outer"])
-    h = h + geo[:, :, None, :, None] * jnp.eye(3)[None, None, :, None, :]
-    pair = h.reshape(n_pairs, nv * 3, nv * 3)
-    return pair[:-1, nb:, nb:] + pair[1:, :nb, :nb], pair[1:-1, :nb, nb:]
+    gpad = jnp.pad(g, ((0, 0), (0, 0), (0, 1)))
+    z = jnp.einsum("pkbm,jpbm->pkbj", fm.pair_root, gpad[:, :, st["vert_edges"]])  # (pairs, ne, 2 n_per, 3)
+    z_lo = z[:, :, :n].reshape(n_pairs, -1, nb)
+    z_up = z[:, :, n:].reshape(n_pairs, -1, nb)
+    geo = jnp.einsum("pe,eab->pab", tau, st["outer"])  # (pairs, 2 n_per, 2 n_per)
+    eye = jnp.eye(3)
+
+    def kron_eye(a):  # (m, n_per, n_per) -> (m, nb, nb): a (x) I3
+        return (a[:, :, None, :, None] * eye[None, None, :, None, :]).reshape(a.shape[0], nb, nb)
+
+    diag = _gram(z_up[:-1], z_up[:-1]) + _gram(z_lo[1:], z_lo[1:]) + kron_eye(geo[:-1, n:, n:] + geo[1:, :n, :n])
+    upper = _gram(z_lo[1:-1], z_up[1:-1]) + kron_eye(geo[1:-1, :n, n:])
+    return diag, upper
+
+
+def _gram(a: jax.Array, b: jax.Array) -> jax.Array:
+    """sum_k a[..., k, :, None] b[..., k, None, :]: (..., k, m), (..., k, n) -> (..., m, n).
+
+    Written as a sum of outer products over k, which XLA's CPU backend fuses into one loop; for these small
+    matrices (k = 19-38, m = n = 12) that is about 25% faster than its batched matrix product
+    (``benchmarks/RESULTS.md``, eighth session)."""
+    out = jnp.zeros(a.shape[:-2] + (a.shape[-1], b.shape[-1]), jnp.result_type(a, b))
+    for k in range(a.shape[-2]):
+        out = out + a[..., k, :, None] * b[..., k, None, :]
+    return out
 
 
 def hessian_matvec(fm: FlexModel, x: jax.Array, u: jax.Array) -> jax.Array:
@@ -350,14 +379,18 @@ def hessian_matvec(fm: FlexModel, x: jax.Array, u: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------------- block-tridiagonal solve
 
 
-def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array]:
+def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Cholesky factor of a symmetric positive-definite block-tridiagonal matrix.
+
+    The inverses of the diagonal factors, computed for all blocks at once after the recursion, make each
+    step of :func:`block_solve` a matrix-vector product.
 
     Args:
       diag: (n, b, b) diagonal blocks; upper: (n-1, b, b) blocks A[k, k+1].
     Returns:
-      (L, B): L (n, b, b) lower-triangular diagonal factors, B (n-1, b, b) sub-diagonal factors, with
-      A = LL^T for L block-bidiagonal (L_k on the diagonal, B_k at (k+1, k)).
+      (L, B, L^-1): L (n, b, b) lower-triangular diagonal factors, B (n-1, b, b) sub-diagonal factors, with
+      A = LL^T for L block-bidiagonal (L_k on the diagonal, B_k at (k+1, k)), and the inverses (n, b, b) of
+      the L_k. Not positive definite: NaN entries (as ``jnp.linalg.cholesky``).
     """
     l0 = jnp.linalg.cholesky(diag[0])
 
@@ -368,57 +401,44 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
         l_next = jnp.linalg.cholesky(d - b @ b.T)
         return l_next, (l_next, b)
 
+    # A scan, not a loop unrolled at trace time: XLA would fuse the computation of all the blocks into each
+    # step of an unrolled loop (measured: newton_step 1.5x slower).
     _, (ls, bs) = jax.lax.scan(body, l0, (diag[1:], upper))
-    return jnp.concatenate([l0[None], ls]), bs
+    ls = jnp.concatenate([l0[None], ls])
+    return ls, bs, _lower_inverse(ls)
 
 
-def _forward(lower: jax.Array, r: jax.Array) -> jax.Array:
-    """Solve L y = r for lower-triangular L (b, b), r (b,), by substitution written out row by row.
+def _lower_inverse(lower: jax.Array) -> jax.Array:
+    """L^-1 of lower-triangular L (..., b, b), by forward substitution written out row by row.
 
-    For the small blocks here this is about twice as fast under ``vmap`` as a batched triangular-solve
-    call (measured: ``benchmarks/RESULTS.md``), and exact in the same arithmetic."""
-    y = []
-    for i in range(r.shape[0]):
-        acc = r[i]
+    For 12 x 12 blocks under ``vmap`` this is about 1.7x as fast as a batched triangular solve against the
+    identity (``benchmarks/RESULTS.md``, eighth session)."""
+    b = lower.shape[-1]
+    eye = jnp.eye(b, dtype=lower.dtype)
+    rows = []
+    for i in range(b):
+        acc = jnp.broadcast_to(eye[i], lower.shape[:-2] + (b,))
         for k in range(i):
-            acc = acc - lower[i, k] * y[k]
-        y.append(acc / lower[i, i])
-    return jnp.stack(y)
+            acc = acc - lower[..., i, k, None] * rows[k]
+        rows.append(acc / lower[..., i, i, None])
+    return jnp.stack(rows, axis=-2)
 
 
-def _backward(lower: jax.Array, r: jax.Array) -> jax.Array:
-    """Solve L^T z = r for lower-triangular L (b, b), r (b,) (see :func:`_forward`)."""
-    b = r.shape[0]
-    z = [None] * b
-    for i in reversed(range(b)):
-        acc = r[i]
-        for k in range(i + 1, b):
-            acc = acc - lower[k, i] * z[k]
-        z[i] = acc / lower[i, i]
-    return jnp.stack(z)
+def block_solve(factor: tuple[jax.Array, jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
+    """Solve A z = rhs with A's factor from :func:`block_cholesky`; rhs (n, b) -> z (n, b).
 
-
-def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
-    """Solve A z = rhs with A's factor from :func:`block_cholesky`; rhs (n, b) -> z (n, b)."""
-    ls, bs = factor
-    y0 = _forward(ls[0], rhs[0])
-
-    def fwd(y_prev, inputs):
-        l, b, r = inputs
-        y = _forward(l, r - b @ y_prev)
-        return y, y
-
-    _, ys = jax.lax.scan(fwd, y0, (ls[1:], bs, rhs[1:]))
-    ys = jnp.concatenate([y0[None], ys])
-    z_last = _backward(ls[-1], ys[-1])
-
-    def bwd(z_next, inputs):
-        l, b, y = inputs
-        z = _backward(l, y - b.T @ z_next)
-        return z, z
-
-    _, zs = jax.lax.scan(bwd, z_last, (ls[:-1], bs, ys[:-1]), reverse=True)
-    return jnp.concatenate([zs, z_last[None]])
+    Block forward and back substitution, unrolled at trace time, each block step a matrix-vector product
+    with L_k^-1: twice as fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``,
+    eighth session); ``tests/test_flex.py`` checks it against dense solves."""
+    _, bs, inv = factor
+    n = rhs.shape[0]
+    ys = [inv[0] @ rhs[0]]
+    for k in range(1, n):
+        ys.append(inv[k] @ (rhs[k] - bs[k - 1] @ ys[-1]))
+    zs = [inv[-1].T @ ys[-1]]
+    for k in range(n - 2, -1, -1):
+        zs.append(inv[k].T @ (ys[k] - bs[k].T @ zs[-1]))
+    return jnp.stack(zs[::-1])
 
 
 # --------------------------------------------------------------------------- dynamics
