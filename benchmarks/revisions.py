@@ -4,11 +4,15 @@
     python -m benchmarks.revisions a925fec --batch 1024 --rounds 3
     python -m benchmarks.revisions HEAD --packings 64x2 128x2 32x2 64x4 256x1   # chunk x inner, one tree
     python -m benchmarks.revisions HEAD --devices 2            # the batch split over 2 host devices
+    taskset -c 0 python -m benchmarks.revisions HEAD --kernels # the flex kernels alone, one pinned core
 
 Each measurement is a fresh process that imports ``mjx_dlo`` from one tree (the revision is checked out with
 ``git worktree`` into a temporary folder, removed at the end) and runs the same random TCP commands
 (:func:`benchmarks.sim.commands`) through ``sim.move_tcp_batch``, timed after the first (compiling) call.
 The trees alternate round by round, so a shared machine's drifting load hits both; compare the ratio.
+``--kernels`` times the Newton iteration's parts instead (``jit(vmap(...))`` over ``--batch`` deformed bars,
+µs per environment, median of 40 calls): the Hessian blocks, their block Cholesky, one block solve and
+``flex.newton_step``.
 """
 
 from __future__ import annotations
@@ -57,13 +61,44 @@ print(json.dumps({"ctrl_steps_per_s": steps / wall, "iterations_per_ctrl": iters
                   "us_per_env_iteration": wall / iters * 1e6, "compile_s": compile_s}))
 """.replace("DOWN", repr(DOWN.tolist()))
 
+KERNELS = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+import jax, jax.numpy as jnp, numpy as np
+from mjx_dlo import flex, sim
+batch = int(sys.argv[2])
+fm = sim.load().flex
+rng = np.random.default_rng(0)
+x = jnp.asarray(np.asarray(fm.x0)[None] + 0.003 * rng.standard_normal((batch,) + fm.x0.shape))
+held = x[:, fm.held] + 0.002
+blocks = jax.jit(jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)))
+factor = jax.jit(jax.vmap(flex.block_cholesky))
+solve = jax.jit(jax.vmap(flex.block_solve))
+step = jax.jit(jax.vmap(lambda x, h: flex.newton_step(fm, x, h, jnp.zeros(()), 1)))
+d, u = blocks(x)
+fac = factor(d, u)
+rhs = x[:, fm.free].reshape(batch, fm.n_free_layers, fm.block)
+out = {}
+for name, f, a in [("Hessian blocks", blocks, (x,)), ("block Cholesky", factor, (d, u)),
+                   ("block solve", solve, (fac, rhs)), ("newton_step", step, (x, held))]:
+    jax.block_until_ready(f(*a))
+    ts = []
+    for _ in range(40):
+        t0 = time.perf_counter(); jax.block_until_ready(f(*a)); ts.append(time.perf_counter() - t0)
+    out[name] = float(np.median(ts)) / batch * 1e6
+print(json.dumps(out))
+"""
+
+
+def _run(code: str, *args) -> dict:
+    out = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, check=False)
+    if out.returncode:
+        raise SystemExit(f"worker failed in {args[0]}:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
 
 def measure(tree: Path, cmd_file: Path, chunk: int, inner: int, devices: int = 1) -> dict:
-    out = subprocess.run([sys.executable, "-c", WORKER, str(tree), str(cmd_file), str(chunk), str(inner), str(devices)],
-                         capture_output=True, text=True, check=False)
-    if out.returncode:
-        raise SystemExit(f"worker failed in {tree}:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _run(WORKER, tree, cmd_file, chunk, inner, devices)
 
 
 def _git(*args: str) -> str:
@@ -73,7 +108,7 @@ def _git(*args: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("revision", help="git revision to compare the working tree against (HEAD: the last commit)")
-    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--batch", type=int, default=None, help="environments (default 256; 64 with --kernels)")
     ap.add_argument("--steps", type=int, default=4, help="timed control steps per measurement")
     ap.add_argument("--rounds", type=int, default=2, help="alternating rounds (revision, then working tree)")
     ap.add_argument("--packings", nargs="+", default=["64x2"], metavar="CHUNKxINNER",
@@ -81,7 +116,12 @@ def main() -> None:
                          "working tree is measured, once per packing and round")
     ap.add_argument("--devices", type=int, default=1,
                     help="host devices to split the batch over (sim.move_tcp_batch's mesh), one thread each")
+    ap.add_argument("--kernels", action="store_true",
+                    help="time the Newton iteration's parts instead (--batch 64 unless given)")
     args = ap.parse_args()
+    if args.kernels:
+        return kernels(args)
+    args.batch = args.batch or 256
     try:
         packings = [tuple(int(v) for v in p.lower().split("x")) for p in args.packings]
         assert all(len(p) == 2 and min(p) > 0 for p in packings)
@@ -121,6 +161,33 @@ def main() -> None:
         new = [r["ctrl_steps_per_s"] for r in rows if r["tree"] == "working tree"]
         ref = [r["ctrl_steps_per_s"] for r in rows if r["tree"] == sha]
         print(f"\nworking tree / {sha}: " + ", ".join(f"{a / b:.2f}" for a, b in zip(new, ref, strict=True)))
+
+
+def kernels(args) -> None:
+    """``--kernels``: the flex kernels of the working tree against the revision, alternating."""
+    batch = args.batch or 64
+    sha = _git("rev-parse", "--short", args.revision)
+    print(f"# benchmarks/revisions.py --kernels  working tree against {args.revision} = {sha}; {batch} environments",
+          flush=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        old = Path(tmp) / "old"
+        _git("worktree", "add", "--detach", str(old), sha)
+        try:
+            for r in range(args.rounds):
+                for name, tree in ((sha, old), ("working tree", ROOT)):
+                    rows.append({"round": r + 1, "tree": name, **_run(KERNELS, tree, batch)})
+                    print(json.dumps(rows[-1]), flush=True)
+        finally:
+            _git("worktree", "remove", "--force", str(old))
+    parts = [k for k in rows[0] if k not in ("round", "tree")]
+    print("\n| round | tree | " + " | ".join(f"{p} (µs/env)" for p in parts) + " |")
+    print("|---|---|" + "---|" * len(parts))
+    for row in rows:
+        print(f"| {row['round']} | {row['tree']} | " + " | ".join(f"{row[p]:.1f}" for p in parts) + " |")
+    for p in parts:
+        ratios = [a[p] / b[p] for a, b in zip(rows[0::2], rows[1::2], strict=True)]
+        print(f"{p}: {sha} / working tree = " + ", ".join(f"{v:.2f}" for v in ratios))
 
 
 if __name__ == "__main__":

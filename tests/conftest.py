@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+
+import jax
 import pytest
 
 from mjx_dlo import sim
@@ -11,6 +14,20 @@ from mjx_dlo import sim
 def model():
     """The paper's scene (Panda + 1.03 m foam bar), ``sim.load()``."""
     return sim.load()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Free each test module's compiled programs when it ends.
+
+    XLA's CPU backend maps every compiled program's kernels into memory separately: one control step
+    (``jit(vmap(sim.move_tcp))``) adds about 2,200 memory mappings and ``move_tcp_batch`` 2,900 more
+    (``/proc/self/maps``). Kept for the whole suite, they passed Linux's default limit
+    (``vm.max_map_count`` = 65,530), and the JIT aborted the run. ``jax.clear_caches`` releases them.
+    """
+    yield
+    jax.clear_caches()
+    gc.collect()
 
 
 @pytest.fixture(scope="module")
