@@ -318,9 +318,10 @@ def hessian_blocks(
     2 G^T C G = Z^T Z with G_e = sigma_e^T (x) g_e^T and Z = sqrt(2) R G (R^T R = C, constant, from load:
     ``FlexModel.pair_root``). Z is one sparse contraction over the edges at each vertex (Z_k,b = sum_{f at b}
     sqrt(2) R_kf sigma_f g_f), split into the columns of the pair's lower and upper layer, Z = [Z_lo Z_up].
-    A free layer's diagonal block is then one Gram product of the two pairs' Z stacked, [Z_up(below);
-    Z_lo(above)]^T [...], and an off-diagonal block Z_lo^T Z_up of one pair: no per-tet 12 x 12 blocks, no
-    assembly, and no pair block that is not needed (:func:`_gram`).
+    A free layer's diagonal block is then Z_up^T Z_up of the pair below plus Z_lo^T Z_lo of the pair above,
+    and an off-diagonal block Z_lo^T Z_up of one pair (:func:`_gram`; two sums, not one over the stacked Z,
+    whose concatenation XLA fused badly): no per-tet 12 x 12 blocks, no assembly, and no pair block that is
+    not needed.
 
     Returns:
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
@@ -356,7 +357,7 @@ def _gram(a: jax.Array, b: jax.Array) -> jax.Array:
     """sum_k a[..., k, :, None] b[..., k, None, :]: (..., k, m), (..., k, n) -> (..., m, n).
 
     Written as a sum of outer products over k, which XLA's CPU backend fuses into one loop; for these small
-    matrices (k = 19-38, m = n = 12) that is about 25% faster than its batched matrix product
+    matrices (k = 19 edges, m = n = 12) that is about 25% faster than its batched matrix product
     (``benchmarks/RESULTS.md``, eighth session)."""
     out = jnp.zeros(a.shape[:-2] + (a.shape[-1], b.shape[-1]), jnp.result_type(a, b))
     for k in range(a.shape[-2]):
