@@ -380,37 +380,49 @@ def hessian_matvec(fm: FlexModel, x: jax.Array, u: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------------- block-tridiagonal solve
 
 
-def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Cholesky factor of a symmetric positive-definite block-tridiagonal matrix.
+def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Factor of a symmetric positive-definite block-tridiagonal matrix A = L L^T, for :func:`block_solve`.
 
-    The inverses of the diagonal factors, computed for all blocks at once after the recursion, make each
-    step of :func:`block_solve` a matrix-vector product.
+    L is block-bidiagonal: lower-triangular L_k on its diagonal, B_k at (k+1, k). The recursion keeps the
+    inverses of the L_k, transposed (R_k = L_k^-T, upper-triangular), rather than the L_k: then each step is
+    one Cholesky of a b x b block and two matrix products (B_k = A[k+1, k] R_k, S = A[k+1, k+1] - B_k B_k^T),
+    with no triangular solve, and each step of :func:`block_solve` is a matrix-vector product.
 
     Args:
       diag: (n, b, b) diagonal blocks; upper: (n-1, b, b) blocks A[k, k+1].
     Returns:
-      (L, B, L^-1): L (n, b, b) lower-triangular diagonal factors, B (n-1, b, b) sub-diagonal factors, with
-      A = LL^T for L block-bidiagonal (L_k on the diagonal, B_k at (k+1, k)), and the inverses (n, b, b) of
-      the L_k. Not positive definite: NaN entries (as ``jnp.linalg.cholesky``).
+      (R, B): R (n, b, b) the L_k^-T, B (n-1, b, b) the sub-diagonal blocks of L. Not positive definite:
+      NaN entries (as ``jnp.linalg.cholesky``).
     """
-    l0 = jnp.linalg.cholesky(diag[0])
+    lower = jnp.swapaxes(upper, -1, -2)
+    r0 = _lower_inverse_t(_cholesky(diag[0]))
 
-    def body(l_prev, inputs):
-        d, u = inputs
-        # B = U^T L_prev^{-T}  <=>  L_prev B^T = U
-        b = jax.scipy.linalg.solve_triangular(l_prev, u, lower=True).T
-        l_next = jnp.linalg.cholesky(d - b @ b.T)
-        return l_next, (l_next, b)
+    # A fori_loop indexing the blocks, not a lax.scan over them: under vmap a scan's inputs and outputs are
+    # transposed to put the block axis first, and XLA fuses the Hessian's assembly into those transposes
+    # (measured: Hessian + factor 1.3x slower, benchmarks/RESULTS.md, ninth session). Not unrolled either:
+    # XLA then fuses the assembly of all blocks into each step (1.5x slower, eighth session).
+    def body(k, carry):
+        rs, bs = carry
+        at = functools.partial(jax.lax.dynamic_index_in_dim, keepdims=False)
+        b = at(lower, k) @ at(rs, k)
+        s = at(diag, k + 1) - jnp.einsum("ik,jk->ij", b, b)
+        rs = jax.lax.dynamic_update_index_in_dim(rs, _lower_inverse_t(_cholesky(s)), k + 1, 0)
+        return rs, jax.lax.dynamic_update_index_in_dim(bs, b, k, 0)
 
-    # A scan, not a loop unrolled at trace time: XLA would fuse the computation of all the blocks into each
-    # step of an unrolled loop (measured: newton_step 1.5x slower).
-    _, (ls, bs) = jax.lax.scan(body, l0, (diag[1:], upper))
-    ls = jnp.concatenate([l0[None], ls])
-    return ls, bs, _lower_inverse(ls)
+    init = (jnp.zeros_like(diag).at[0].set(r0), jnp.zeros_like(upper))
+    return jax.lax.fori_loop(0, diag.shape[0] - 1, body, init)
 
 
-def _lower_inverse(lower: jax.Array) -> jax.Array:
-    """L^-1 of lower-triangular L (..., b, b), by forward substitution written out row by row.
+def _cholesky(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor of the symmetric ``a`` (..., b, b), NaN where it is not positive definite.
+
+    ``jnp.linalg.cholesky`` first symmetrises its input, (a + a^T) / 2, which costs a quarter of the
+    factorisation of a 12 x 12 block; the blocks here are symmetric as built."""
+    return jax.lax.linalg.cholesky(a, symmetrize_input=False)
+
+
+def _lower_inverse_t(lower: jax.Array) -> jax.Array:
+    """(L^-1)^T of lower-triangular L (..., b, b), by forward substitution written out row by row.
 
     For 12 x 12 blocks under ``vmap`` this is about 1.7x as fast as a batched triangular solve against the
     identity (``benchmarks/RESULTS.md``, eighth session)."""
@@ -422,23 +434,24 @@ def _lower_inverse(lower: jax.Array) -> jax.Array:
         for k in range(i):
             acc = acc - lower[..., i, k, None] * rows[k]
         rows.append(acc / lower[..., i, i, None])
-    return jnp.stack(rows, axis=-2)
+    return jnp.stack(rows, axis=-1)  # row i of L^-1 is column i of (L^-1)^T
 
 
-def block_solve(factor: tuple[jax.Array, jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
+def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
     """Solve A z = rhs with A's factor from :func:`block_cholesky`; rhs (n, b) -> z (n, b).
 
-    Block forward and back substitution, unrolled at trace time, each block step a matrix-vector product
-    with L_k^-1: twice as fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``,
-    eighth session); ``tests/test_flex.py`` checks it against dense solves."""
-    _, bs, inv = factor
+    Block forward substitution (y_k = L_k^-1 (rhs_k - B_{k-1} y_{k-1})) and back substitution
+    (z_k = L_k^-T (y_k - B_k^T z_{k+1})), unrolled at trace time, each step a matrix-vector product:
+    twice as fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``, eighth
+    session); ``tests/test_flex.py`` checks it against dense solves."""
+    rs, bs = factor
     n = rhs.shape[0]
-    ys = [inv[0] @ rhs[0]]
+    ys = [rs[0].T @ rhs[0]]
     for k in range(1, n):
-        ys.append(inv[k] @ (rhs[k] - bs[k - 1] @ ys[-1]))
-    zs = [inv[-1].T @ ys[-1]]
+        ys.append(rs[k].T @ (rhs[k] - bs[k - 1] @ ys[-1]))
+    zs = [rs[-1] @ ys[-1]]
     for k in range(n - 2, -1, -1):
-        zs.append(inv[k].T @ (ys[k] - bs[k].T @ zs[-1]))
+        zs.append(rs[k] @ (ys[k] - bs[k].T @ zs[-1]))
     return jnp.stack(zs[::-1])
 
 
