@@ -399,7 +399,7 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
 
     # A fori_loop indexing the blocks, not a lax.scan over them: under vmap a scan's inputs and outputs are
     # transposed to put the block axis first, and XLA fuses the Hessian's assembly into those transposes
-    # (measured: Hessian + factor 1.3x slower, benchmarks/RESULTS.md, ninth session). Not unrolled either:
+    # (measured: Hessian + factor 1.04-1.15x slower, benchmarks/RESULTS.md, ninth session). Not unrolled either:
     # XLA then fuses the assembly of all blocks into each step (1.5x slower, eighth session).
     def body(k, carry):
         rs, bs = carry
@@ -416,8 +416,9 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
 def _cholesky(a: jax.Array) -> jax.Array:
     """Lower Cholesky factor of the symmetric ``a`` (..., b, b), NaN where it is not positive definite.
 
-    ``jnp.linalg.cholesky`` first symmetrises its input, (a + a^T) / 2, which costs a quarter of the
-    factorisation of a 12 x 12 block; the blocks here are symmetric as built."""
+    ``jnp.linalg.cholesky`` first symmetrises its input, (a + a^T) / 2, which took about half as long as
+    LAPACK's factorisation of a 12 x 12 block itself (profile, ``benchmarks/RESULTS.md``, ninth session);
+    the blocks here are symmetric as built."""
     return jax.lax.linalg.cholesky(a, symmetrize_input=False)
 
 
