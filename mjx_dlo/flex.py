@@ -383,33 +383,33 @@ def hessian_matvec(fm: FlexModel, x: jax.Array, u: jax.Array) -> jax.Array:
 def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Factor of a symmetric positive-definite block-tridiagonal matrix A = L L^T, for :func:`block_solve`.
 
-    L is block-bidiagonal: lower-triangular L_k on its diagonal, B_k at (k+1, k). The recursion keeps the
-    inverses of the L_k, transposed (R_k = L_k^-T, upper-triangular), rather than the L_k: then each step is
-    one Cholesky of a b x b block and two matrix products (B_k = A[k+1, k] R_k, S = A[k+1, k+1] - B_k B_k^T),
-    with no triangular solve, and each step of :func:`block_solve` is a matrix-vector product.
+    L is block-bidiagonal: lower-triangular L_k on its diagonal, B_k = M_k^T at (k+1, k). The recursion keeps
+    the inverses of the L_k (written-out substitution) rather than the L_k: then each step is one Cholesky of
+    a b x b block and two matrix products, M_k = L_k^-1 A[k, k+1] and S = A[k+1, k+1] - M_k^T M_k (a Gram
+    sum, :func:`_gram`), with no triangular solve, and each step of :func:`block_solve` is a matrix-vector
+    product.
 
     Args:
       diag: (n, b, b) diagonal blocks; upper: (n-1, b, b) blocks A[k, k+1].
     Returns:
-      (R, B): R (n, b, b) the L_k^-T, B (n-1, b, b) the sub-diagonal blocks of L. Not positive definite:
-      NaN entries (as ``jnp.linalg.cholesky``).
+      (L^-1, M): the inverses (n, b, b) of the L_k, and M (n-1, b, b), the transposed sub-diagonal blocks of L.
+      Not positive definite: NaN entries (as ``jnp.linalg.cholesky``).
     """
-    lower = jnp.swapaxes(upper, -1, -2)
-    r0 = _lower_inverse_t(_cholesky(diag[0]))
+    inv0 = _lower_inverse(_cholesky(diag[0]))
 
     # A fori_loop indexing the blocks, not a lax.scan over them: under vmap a scan's inputs and outputs are
     # transposed to put the block axis first, and XLA fuses the Hessian's assembly into those transposes
     # (measured: Hessian + factor 1.04-1.15x slower, benchmarks/RESULTS.md, ninth session). Not unrolled either:
     # XLA then fuses the assembly of all blocks into each step (1.5x slower, eighth session).
     def body(k, carry):
-        rs, bs = carry
+        invs, ms = carry
         at = functools.partial(jax.lax.dynamic_index_in_dim, keepdims=False)
-        b = at(lower, k) @ at(rs, k)
-        s = at(diag, k + 1) - jnp.einsum("ik,jk->ij", b, b)
-        rs = jax.lax.dynamic_update_index_in_dim(rs, _lower_inverse_t(_cholesky(s)), k + 1, 0)
-        return rs, jax.lax.dynamic_update_index_in_dim(bs, b, k, 0)
+        m = at(invs, k) @ at(upper, k)
+        invs = jax.lax.dynamic_update_index_in_dim(invs, _lower_inverse(_cholesky(at(diag, k + 1) - _gram(m, m))),
+                                                   k + 1, 0)
+        return invs, jax.lax.dynamic_update_index_in_dim(ms, m, k, 0)
 
-    init = (jnp.zeros_like(diag).at[0].set(r0), jnp.zeros_like(upper))
+    init = (jnp.zeros_like(diag).at[0].set(inv0), jnp.zeros_like(upper))
     return jax.lax.fori_loop(0, diag.shape[0] - 1, body, init)
 
 
@@ -422,8 +422,8 @@ def _cholesky(a: jax.Array) -> jax.Array:
     return jax.lax.linalg.cholesky(a, symmetrize_input=False)
 
 
-def _lower_inverse_t(lower: jax.Array) -> jax.Array:
-    """(L^-1)^T of lower-triangular L (..., b, b), by forward substitution written out row by row.
+def _lower_inverse(lower: jax.Array) -> jax.Array:
+    """L^-1 of lower-triangular L (..., b, b), by forward substitution written out row by row.
 
     For 12 x 12 blocks under ``vmap`` this is about 1.7x as fast as a batched triangular solve against the
     identity (``benchmarks/RESULTS.md``, eighth session)."""
@@ -435,24 +435,24 @@ def _lower_inverse_t(lower: jax.Array) -> jax.Array:
         for k in range(i):
             acc = acc - lower[..., i, k, None] * rows[k]
         rows.append(acc / lower[..., i, i, None])
-    return jnp.stack(rows, axis=-1)  # row i of L^-1 is column i of (L^-1)^T
+    return jnp.stack(rows, axis=-2)
 
 
 def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Array:
     """Solve A z = rhs with A's factor from :func:`block_cholesky`; rhs (n, b) -> z (n, b).
 
-    Block forward substitution (y_k = L_k^-1 (rhs_k - B_{k-1} y_{k-1})) and back substitution
-    (z_k = L_k^-T (y_k - B_k^T z_{k+1})), unrolled at trace time, each step a matrix-vector product:
-    twice as fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``, eighth
-    session); ``tests/test_flex.py`` checks it against dense solves."""
-    rs, bs = factor
+    Block forward substitution (y_k = L_k^-1 (rhs_k - M_{k-1}^T y_{k-1})) and back substitution
+    (z_k = L_k^-T (y_k - M_k z_{k+1})), unrolled at trace time, each step a matrix-vector product: twice as
+    fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``, eighth session);
+    ``tests/test_flex.py`` checks it against dense solves."""
+    inv, ms = factor
     n = rhs.shape[0]
-    ys = [rs[0].T @ rhs[0]]
+    ys = [inv[0] @ rhs[0]]
     for k in range(1, n):
-        ys.append(rs[k].T @ (rhs[k] - bs[k - 1] @ ys[-1]))
-    zs = [rs[-1] @ ys[-1]]
+        ys.append(inv[k] @ (rhs[k] - ms[k - 1].T @ ys[-1]))
+    zs = [inv[-1].T @ ys[-1]]
     for k in range(n - 2, -1, -1):
-        zs.append(rs[k] @ (ys[k] - bs[k].T @ zs[-1]))
+        zs.append(inv[k].T @ (ys[k] - ms[k] @ zs[-1]))
     return jnp.stack(zs[::-1])
 
 
