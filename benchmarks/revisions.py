@@ -10,8 +10,9 @@ Each measurement is a fresh process that imports ``mjx_dlo`` from one tree (the 
 ``git worktree`` into a temporary folder, removed at the end) and runs the same random TCP commands
 (:func:`benchmarks.sim.commands`) through ``sim.move_tcp_batch``, timed after the first (compiling) call.
 The trees alternate round by round, so a shared machine's drifting load hits both; compare the ratio.
-``--kernels`` times the Newton iteration's parts instead (``jit(vmap(...))`` over ``--batch`` deformed bars,
-µs per environment, median of 40 calls): the Hessian blocks, their block Cholesky, one block solve and
+``--kernels`` times the Newton iteration's parts instead (``jit(vmap(...))`` over ``--batch`` bent bars at
+equilibrium after one random control step, with the gripper then moved by 2 mm; µs per environment, median of
+40 calls): the Hessian blocks, their block Cholesky, one block solve and
 ``flex.newton_step``.
 """
 
@@ -66,10 +67,15 @@ import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import jax, jax.numpy as jnp, numpy as np
 from mjx_dlo import flex, sim
-batch = int(sys.argv[2])
-fm = sim.load().flex
-rng = np.random.default_rng(0)
-x = jnp.asarray(np.asarray(fm.x0)[None] + 0.003 * rng.standard_normal((batch,) + fm.x0.shape))
+batch, cmd = int(sys.argv[2]), np.load(sys.argv[3])
+model = sim.load()
+fm = model.flex
+# Bent bars at equilibrium after one control step: their H is positive definite, as on the common path of
+# the control step (random perturbations of the rest shape make most factorisations fail, and LAPACK stops
+# early on those).
+state = jax.vmap(lambda _: sim.init(model))(jnp.arange(batch))
+state = jax.jit(jax.vmap(lambda s, p: sim.move_tcp(model, s, p, jnp.asarray(DOWN))))(state, jnp.asarray(cmd[0]))
+x = state.x
 held = x[:, fm.held] + 0.002
 blocks = jax.jit(jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)))
 factor = jax.jit(jax.vmap(flex.block_cholesky))
@@ -87,7 +93,7 @@ for name, f, a in [("Hessian blocks", blocks, (x,)), ("block Cholesky", factor, 
         t0 = time.perf_counter(); jax.block_until_ready(f(*a)); ts.append(time.perf_counter() - t0)
     out[name] = float(np.median(ts)) / batch * 1e6
 print(json.dumps(out))
-"""
+""".replace("DOWN", repr(DOWN.tolist()))
 
 
 def _run(code: str, *args) -> dict:
@@ -172,11 +178,13 @@ def kernels(args) -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         old = Path(tmp) / "old"
+        cmd_file = Path(tmp) / "commands.npy"
+        np.save(cmd_file, commands(batch, 1))
         _git("worktree", "add", "--detach", str(old), sha)
         try:
             for r in range(args.rounds):
                 for name, tree in ((sha, old), ("working tree", ROOT)):
-                    rows.append({"round": r + 1, "tree": name, **_run(KERNELS, tree, batch)})
+                    rows.append({"round": r + 1, "tree": name, **_run(KERNELS, tree, batch, cmd_file)})
                     print(json.dumps(rows[-1]), flush=True)
         finally:
             _git("worktree", "remove", "--force", str(old))
