@@ -401,13 +401,14 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
     # transposed to put the block axis first, and XLA fuses the Hessian's assembly into those transposes
     # (measured: Hessian + factor 1.04-1.15x slower, benchmarks/RESULTS.md, ninth session). Not unrolled either:
     # XLA then fuses the assembly of all blocks into each step (1.5x slower, eighth session).
+    at = functools.partial(jax.lax.dynamic_index_in_dim, keepdims=False)
+    put = functools.partial(jax.lax.dynamic_update_index_in_dim, axis=0)
+
     def body(k, carry):
         invs, ms = carry
-        at = functools.partial(jax.lax.dynamic_index_in_dim, keepdims=False)
         m = at(invs, k) @ at(upper, k)
-        invs = jax.lax.dynamic_update_index_in_dim(invs, _lower_inverse(_cholesky(at(diag, k + 1) - _gram(m, m))),
-                                                   k + 1, 0)
-        return invs, jax.lax.dynamic_update_index_in_dim(ms, m, k, 0)
+        schur = at(diag, k + 1) - _gram(m, m)
+        return put(invs, _lower_inverse(_cholesky(schur)), k + 1), put(ms, m, k)
 
     init = (jnp.zeros_like(diag).at[0].set(inv0), jnp.zeros_like(upper))
     return jax.lax.fori_loop(0, diag.shape[0] - 1, body, init)
