@@ -1,14 +1,15 @@
 """Control steps per second: the JAX flex engine (jit + vmap) against MuJoCo's C engine, side by side.
 
-A control step is the paper's: one TCP move of up to 4.5 cm per axis (inside the zeta = 0 pose box,
-gripper pointing down) followed by settling the bar. Both engines run the same random command sequence;
-MuJoCo's C engine runs one environment per thread on all cores, settling until the fastest vertex is below
-1e-4 m/s, with the fastest timestep of a small sweep whose settled feature points stay within 0.1 mm of
-the JAX equilibrium (median over environments; an environment whose bar buckled to the other side, more
-than 1 cm away, is counted, not averaged). MuJoCo runs that setting again after the JAX rows, and the faster
+A control step is the paper's: one TCP move of up to 4.5 cm per axis (inside the zeta = 0 pose box, gripper
+pointing down) followed by settling the bar. Both engines run the same random command sequence; MuJoCo's C
+engine runs one environment per thread on all cores, settling until the fastest vertex is below 1e-4 m/s, at the
+fastest timestep of a sweep (0.02 to 10 s) that settles to the JAX equilibrium. To judge that, MuJoCo reruns
+each control step of a JAX walk from the same start: the median distance of the feature points must be at most
+0.1 mm, and the 90th percentile over the control steps on the same branch at most 1 mm (the control steps on the
+other branch, over 1 cm apart, are counted). MuJoCo runs that setting again after the JAX rows, and the faster
 of its two runs sets the ratios (the machine's speed drifts). Also reported: compile time, Newton iterations,
-peak memory (in a subprocess per batch size), and a profile of one Newton iteration (one chunk of
-bent bars on one core, as each host device runs it).
+peak memory (in a subprocess per batch size), and a profile of one Newton iteration (one chunk of bent bars on
+one core, as each host device runs it).
 
     python -m benchmarks.sim                      # the full table (a few minutes on 2 cores)
     python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
@@ -135,19 +136,31 @@ def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> tuple
     }, feats
 
 
-def jax_features(n_env: int, steps: int) -> np.ndarray:
-    import jax
-    import jax.numpy as jnp
+def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) -> dict:
+    """Per MuJoCo timestep, how far MuJoCo C's settled feature points are from the JAX equilibrium when both
+    run the same control step from the same start: the JAX engine runs the random walk (``check_envs``
+    environments, ``steps + 1`` control steps) and records the state before each; MuJoCo C reruns each of
+    those control steps from that state, at rest (``benchmarks.branches``). Returns {timestep: (n,) largest
+    feature-point distance per control step, mm}.
 
-    from mjx_dlo import sim
+    Comparing the ends of two separate walks instead lets differences of one step carry into the next and,
+    with few environments, hides them in the median: a 50 s timestep passed that way (16 walks, median
+    0.06 mm), while from the same starts the 90th percentile of its control steps on the same branch was 4.7 mm
+    (``benchmarks/RESULTS.md``, eleventh session)."""
+    import jax
+
+    from benchmarks.branches import run_jax, run_mujoco
+    from mjx_dlo import scene, sim
 
     model = sim.load()
-    cmd = commands(n_env, steps + 1)
-    move = jax.jit(jax.vmap(lambda s, p: sim.move_tcp(model, s, p, jnp.asarray(DOWN))))
-    state = jax.vmap(lambda _: sim.init(model))(jnp.arange(n_env))
-    for k in range(steps + 1):
-        state = move(state, jnp.asarray(cmd[k]))
-    return np.asarray(jax.vmap(lambda s: sim.features(model, s))(state))
+    walk = commands(check_envs, steps + 1)
+    starts, ends, _ = run_jax(model, walk)
+    feats = np.asarray(jax.vmap(lambda x: scene.feature_points(model, x))(ends.x))
+    out = {}
+    for h in timesteps:
+        mj_feats, _ = run_mujoco(model, starts, walk.reshape(-1, 3), h, settle_tol=1e-4)
+        out[h] = np.linalg.norm(feats - mj_feats, axis=-1).max(axis=-1) * 1e3
+    return out
 
 
 def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
@@ -211,7 +224,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256, 1024])
     ap.add_argument("--steps", type=int, default=5, help="timed control steps per batch size")
     ap.add_argument("--mujoco-envs", type=int, default=16, help="environments for MuJoCo C")
-    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0])
+    ap.add_argument("--timesteps", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0])
+    ap.add_argument("--check-envs", type=int, default=32,
+                    help="environments of the walk whose control steps MuJoCo C reruns to judge its timesteps")
     ap.add_argument("--devices", type=int, default=1,
                     help="also run move_tcp_batch split over N host devices (one thread each)")
     ap.add_argument("--chunk", type=int, default=64, help="also run sim.move_tcp_batch with this chunk size")
@@ -237,21 +252,27 @@ def main() -> None:
           f"{threads} cores, python {platform.python_version()}")
     rows = []
 
-    # MuJoCo C: pick the fastest timestep whose settled shape matches the JAX equilibrium to 0.1 mm.
-    ref_feats = jax_features(args.mujoco_envs, args.steps)
-    best = None
+    # MuJoCo C: the fastest timestep that settles to the JAX equilibrium, judged control step by control step
+    # from the same starts (median distance of the feature points at most 0.1 mm); its speed from its own walk.
+    dist = same_start_distances(args.check_envs, args.steps, args.timesteps)
+    best, sweep = None, []
     for h in args.timesteps:
-        row, feats = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
-        diff = np.abs(feats - ref_feats).max(axis=(1, 2)) * 1e3  # per environment, mm
-        row["median_diff_to_jax_mm"] = float(np.median(diff))
-        row["envs_on_another_branch"] = int(np.sum(diff > 10.0))  # buckled the other way (> 1 cm apart)
+        row, _ = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
+        d = dist[h]
+        same = d[d <= 10.0]  # on the same branch (the other: buckled the other way, over 1 cm apart)
+        row["same_start"] = {"control_steps": len(d), "median_mm": float(np.median(d)),
+                             "p90_mm": float(np.percentile(same, 90)) if len(same) else float("nan"),
+                             "over_1mm": int(np.sum(same > 1.0)), "other_branch": int(np.sum(d > 10.0))}
         print(json.dumps(row), flush=True)
-        if row["median_diff_to_jax_mm"] <= 0.1 and row["warnings"] == 0 and (
-            best is None or row["ctrl_steps_per_s"] > best["ctrl_steps_per_s"]
-        ):
+        sweep.append(row)
+        # The same settled shape: a median within 0.1 mm, and 90% of the control steps that stay on the same
+        # branch within 1 mm (the tolerance of tests/test_sim.py's statics). Past that, the velocity stop
+        # (1e-4 m/s, a displacement of 1e-4 h per step) leaves the bar visibly short of its equilibrium.
+        fits = row["same_start"]["median_mm"] <= 0.1 and row["same_start"]["p90_mm"] <= 1.0
+        if fits and row["warnings"] == 0 and (best is None or row["ctrl_steps_per_s"] > best["ctrl_steps_per_s"]):
             best = row
     if best is None:
-        raise SystemExit("no MuJoCo setting reached the JAX equilibrium within 0.1 mm (median)")
+        raise SystemExit("no MuJoCo timestep settled to the JAX equilibrium (median 0.1 mm, p90 1 mm; same starts)")
     rows.append(best)
 
     for b in args.batches:
@@ -291,6 +312,14 @@ def main() -> None:
 
     prof_chunk = args.chunk or 64
     prof = _subprocess(["profile", str(prof_chunk)])["profile"]
+    print("\n| MuJoCo C timestep | control steps/s | mj_step per control step | same starts: median / p90 distance "
+          "to JAX | over 1 mm (same branch) | other branch |")
+    print("|---|---|---|---|---|---|")
+    for r in sweep:
+        d = r["same_start"]
+        print(f"| {'**' if r is best else ''}{r['timestep_s']:g} s{'** (chosen)' if r is best else ''} | "
+              f"{r['ctrl_steps_per_s']:.1f} | {r['mj_steps_per_ctrl']:.1f} | {d['median_mm']:.3f} / "
+              f"{d['p90_mm']:.2f} mm | {d['over_1mm']} of {d['control_steps']} | {d['other_branch']} |")
     print("\n| engine | envs | control steps/s | ratio vs MuJoCo C | Newton iters (mean / batch max) | peak RSS |")
     print("|---|---|---|---|---|---|")
     for r in rows:
@@ -306,7 +335,7 @@ def main() -> None:
         print(f"  {name:28s} {us:8.1f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"rows": rows, "profile": prof}, f, indent=1)
+            json.dump({"rows": rows, "mujoco_sweep": sweep, "profile": prof}, f, indent=1)
 
 
 if __name__ == "__main__":
