@@ -2,7 +2,8 @@
 
 Loads the paper's scene, runs the same sequence of control steps (TCP moves of up to 4.5 cm, then
 settle) on the JAX flex engine (one environment, and a batch under ``jax.vmap``) and on MuJoCo's C
-engine, and prints the feature points, the JAX-vs-MuJoCo agreement and the throughput of each.
+engine (at its default 20 ms step and at 2 s, its fastest that settles to the same shape), and prints the
+feature points, the JAX-vs-MuJoCo agreement and the throughput of each.
 """
 
 from __future__ import annotations
@@ -54,14 +55,18 @@ def main(argv: list[str] | None = None) -> None:
     t_jax = (time.perf_counter() - t0) / args.steps
     f_jax = np.asarray(sim.features(model, state))
 
-    ref = sim.MujocoBackend(model)
-    r = ref.init()
-    ref.move_tcp(r, path[0], quats[0])  # warm-up (compiles the IK)
-    t0 = time.perf_counter()
-    for pos, q in tqdm(list(zip(path, quats, strict=True)), desc="MuJoCo C ", unit="step"):
-        r = ref.move_tcp(r, pos, q)
-    t_mj = (time.perf_counter() - t0) / args.steps
-    f_mj = ref.features(r)
+    # MuJoCo C at its default 20 ms step, and at 2 s: its fastest timestep that still settles to the same shape
+    # (benchmarks/RESULTS.md, eleventh session), the one the benchmarks compare against.
+    t_mj, f_mj = {}, {}
+    for h in MUJOCO_TIMESTEPS:
+        ref = sim.MujocoBackend(model, timestep=h)
+        r = ref.init()
+        ref.move_tcp(r, path[0], quats[0])  # warm-up (compiles the IK)
+        t0 = time.perf_counter()
+        for pos, q in tqdm(list(zip(path, quats, strict=True)), desc=f"MuJoCo C, h = {h:g} s", unit="step"):
+            r = ref.move_tcp(r, pos, q)
+        t_mj[h] = (time.perf_counter() - t0) / args.steps
+        f_mj[h] = ref.features(r)
 
     batch = args.batch
     bmove = jax.jit(jax.vmap(lambda s, pos, q: sim.move_tcp(model, s, pos, q)))
@@ -77,13 +82,19 @@ def main(argv: list[str] | None = None) -> None:
     jax.block_until_ready(bstate)
     t_batch = (time.perf_counter() - t0) / (2 * batch)
 
+    h0, h1 = MUJOCO_TIMESTEPS
     print("\nfeature points after the path (m):")
-    print("        JAX engine                    MuJoCo C                      |diff| mm")
-    for a, b in zip(f_jax, f_mj, strict=True):
+    print(f"        JAX engine                    MuJoCo C, h = {h0:g} s            |diff| mm   (h = {h1:g} s)")
+    for a, b, c in zip(f_jax, f_mj[h0], f_mj[h1], strict=True):
         print(f"  {np.array2string(a, precision=4):28s}  {np.array2string(b, precision=4):28s}  "
-              f"{np.linalg.norm(a - b) * 1e3:.3f}")
-    print(f"\ncontrol steps/s: JAX 1 env {1 / t_jax:.0f}, JAX {batch} envs (vmap) {1 / t_batch:.0f}, "
-          f"MuJoCo C 1 thread {1 / t_mj:.0f}")
+              f"{np.linalg.norm(a - b) * 1e3:.3f}       {np.linalg.norm(a - c) * 1e3:.3f}")
+    print(f"\ncontrol steps/s: JAX 1 env {1 / t_jax:.0f}, JAX {batch} envs (vmap) {1 / t_batch:.0f}; MuJoCo C "
+          f"1 thread {1 / t_mj[h0]:.0f} at h = {h0:g} s, {1 / t_mj[h1]:.0f} at h = {h1:g} s")
+    print("(the benchmarks: python -m benchmarks.sim; results in benchmarks/RESULTS.md)")
+
+
+#: MuJoCo C's timesteps in the demo, s: the backend's default, and its fastest that reaches the same settled shape.
+MUJOCO_TIMESTEPS = (0.02, 2.0)
 
 
 if __name__ == "__main__":

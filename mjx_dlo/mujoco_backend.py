@@ -87,8 +87,11 @@ class MujocoBackend:
 
     Args:
       model: a loaded scene (``sim.load(...)``).
-      timestep: the C engine's step, s. The settled state does not depend on it; 20 ms settles the
-        paper's bar in about a dozen steps.
+      timestep: the C engine's step, s. Small steps follow the bar's dynamics; large ones settle it in fewer
+        steps. On the paper's bar, a control step took about 58 mj_steps at 20 ms and 11 at 2 s, the largest
+        timestep whose settled feature points stay within 1 mm of the JAX equilibrium in 90% of control
+        steps; at larger ones the velocity stop (``settle_tol``) leaves the bar short of its equilibrium
+        (``benchmarks/RESULTS.md``, eleventh session).
       settle_tol: settle until the fastest vertex is slower than this, m/s.
       max_settle_steps: give up settling after this many steps (``MjState.settled`` is then False).
       max_substep, max_subrot, max_substeps: the gripper path is followed in as many steps as
