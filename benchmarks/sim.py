@@ -253,7 +253,7 @@ def main() -> None:
     rows = []
 
     # MuJoCo C: the fastest timestep that settles to the JAX equilibrium, judged control step by control step
-    # from the same starts (median distance of the feature points at most 0.1 mm); its speed from its own walk.
+    # from the same starts (the rule below); its speed from its own walk.
     dist = same_start_distances(args.check_envs, args.steps, args.timesteps)
     best, sweep = None, []
     for h in args.timesteps:
@@ -262,7 +262,8 @@ def main() -> None:
         same = d[d <= 10.0]  # on the same branch (the other: buckled the other way, over 1 cm apart)
         row["same_start"] = {"control_steps": len(d), "median_mm": float(np.median(d)),
                              "p90_mm": float(np.percentile(same, 90)) if len(same) else float("nan"),
-                             "over_1mm": int(np.sum(same > 1.0)), "other_branch": int(np.sum(d > 10.0))}
+                             "same_branch": len(same), "over_1mm": int(np.sum(same > 1.0)),
+                             "other_branch": int(np.sum(d > 10.0))}
         print(json.dumps(row), flush=True)
         sweep.append(row)
         # The same settled shape: a median within 0.1 mm, and 90% of the control steps that stay on the same
@@ -319,7 +320,8 @@ def main() -> None:
         d = r["same_start"]
         print(f"| {'**' if r is best else ''}{r['timestep_s']:g} s{'** (chosen)' if r is best else ''} | "
               f"{r['ctrl_steps_per_s']:.1f} | {r['mj_steps_per_ctrl']:.1f} | {d['median_mm']:.3f} / "
-              f"{d['p90_mm']:.2f} mm | {d['over_1mm']} of {d['control_steps']} | {d['other_branch']} |")
+              f"{d['p90_mm']:.2f} mm | {d['over_1mm']} of {d['same_branch']} | {d['other_branch']} of "
+              f"{d['control_steps']} |")
     print("\n| engine | envs | control steps/s | ratio vs MuJoCo C | Newton iters (mean / batch max) | peak RSS |")
     print("|---|---|---|---|---|---|")
     for r in rows:
