@@ -56,13 +56,16 @@ def run_jax(model, cmd: np.ndarray, **settle) -> tuple[dict, dict, float]:
     return stack(starts), stack(ends), wall
 
 
-def run_mujoco(model, starts, cmd: np.ndarray, timestep: float, settle_tol: float) -> tuple[np.ndarray, dict]:
-    """MuJoCo C from each recorded start, commands ``cmd`` (n, 3): feature points (n, 4, 3) m and a summary."""
+def run_mujoco(model, starts, cmd: np.ndarray, timestep: float, settle_tol: float | None = None
+               ) -> tuple[np.ndarray, dict]:
+    """MuJoCo C from each recorded start, commands ``cmd`` (n, 3): feature points (n, 4, 3) m and a summary.
+    ``settle_tol`` (m/s): the backend's own default when None."""
     import jax
 
     from mjx_dlo import sim
 
-    ref = sim.MujocoBackend(model, timestep=timestep, settle_tol=settle_tol)
+    ref = sim.MujocoBackend(model, timestep=timestep,
+                            **({} if settle_tol is None else {"settle_tol": settle_tol}))
     n = len(cmd)
     init = [ref.from_sim(jax.tree.map(lambda a, i=i: a[i], starts)) for i in range(n)]
     t0 = time.perf_counter()

@@ -105,7 +105,9 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
     }
 
 
-def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> tuple[dict, np.ndarray]:
+def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> dict:
+    """MuJoCo C on its own random walk (``n_env`` environments, one untimed warm-up control step, then
+    ``steps`` timed ones): control steps per second, mj_steps per control step, warnings."""
     import jax.numpy as jnp
 
     from mjx_dlo import sim
@@ -123,7 +125,6 @@ def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> tuple
         nsteps += [s.steps for s in states]
         warn += sum(s.warnings for s in states)
     wall = time.perf_counter() - t0
-    feats = np.stack([ref.features(s) for s in states])
     del jnp
     return {
         "engine": f"mujoco C ({threads} threads, h={timestep:g} s)",
@@ -133,7 +134,7 @@ def bench_mujoco(n_env: int, steps: int, timestep: float, threads: int) -> tuple
         "mj_steps_per_ctrl": float(np.mean(nsteps)),
         "warnings": warn,
         "unsettled": sum(not s.settled for s in states),
-    }, feats
+    }
 
 
 def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) -> dict:
@@ -158,7 +159,7 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
     feats = np.asarray(jax.vmap(lambda x: scene.feature_points(model, x))(ends.x))
     out = {}
     for h in timesteps:
-        mj_feats, _ = run_mujoco(model, starts, walk.reshape(-1, 3), h, settle_tol=1e-4)
+        mj_feats, _ = run_mujoco(model, starts, walk.reshape(-1, 3), h)
         out[h] = np.linalg.norm(feats - mj_feats, axis=-1).max(axis=-1) * 1e3
     return out
 
@@ -257,7 +258,7 @@ def main() -> None:
     dist = same_start_distances(args.check_envs, args.steps, args.timesteps)
     best, sweep = None, []
     for h in args.timesteps:
-        row, _ = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
+        row = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
         d = dist[h]
         same = d[d <= 10.0]  # on the same branch (the other: buckled the other way, over 1 cm apart)
         row["same_start"] = {"control_steps": len(d), "median_mm": float(np.median(d)),
@@ -297,7 +298,7 @@ def main() -> None:
             rows.append(row)
     # The machine's speed drifts: MuJoCo C runs again after the JAX rows, and the faster of its two runs sets
     # every ratio (the conservative choice for the JAX engine).
-    again, _ = bench_mujoco(args.mujoco_envs, args.steps, best["timestep_s"], threads)
+    again = bench_mujoco(args.mujoco_envs, args.steps, best["timestep_s"], threads)
     best["ctrl_steps_per_s_runs"] = [best["ctrl_steps_per_s"], again["ctrl_steps_per_s"]]
     best["ctrl_steps_per_s"] = max(best["ctrl_steps_per_s_runs"])
     print(f"MuJoCo C again at h={best['timestep_s']:g} s: {again['ctrl_steps_per_s']:.1f} control steps/s "
