@@ -78,10 +78,9 @@ def bench_straight(n: int, n_per_zeta: int, out: str) -> None:
     g = jax.tree.map(lambda a: a[idx], gs)
     starts = goals.start_states(model, np.asarray(g.zeta))
     quats = jax.vmap(boxes.tcp_quat)(g.zeta)
-    paths = [goals._straight_steps(np.asarray(starts.tcp_pos[i]), np.asarray(g.tcp_pos[i])[None])
-             for i in range(len(idx))]
-    length = max(len(p) for p in paths)
-    arr = np.stack([np.concatenate([p, np.repeat(p[-1:], length - len(p), 0)]) for p in paths])
+    arr, _ = goals.pad_paths([np.stack(goals._straight_steps(np.asarray(starts.tcp_pos[i]),
+                                                             np.asarray(g.tcp_pos[i])[None]))
+                              for i in range(len(idx))])
     states = goals._run_paths(model, starts, quats, arr, chunk=64)
     f = jax.vmap(lambda s: sim.features(model, s))(states)
     err = np.asarray(jnp.max(jnp.linalg.norm(f - g.points, axis=-1), axis=-1))

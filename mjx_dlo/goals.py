@@ -162,34 +162,55 @@ def _straight_steps(start: np.ndarray, waypoints: np.ndarray) -> list[np.ndarray
     return out
 
 
-def _paths(rng: np.random.Generator, start: np.ndarray, box: np.ndarray, n: int, waypoints: int):
-    """n random paths from ``start`` through ``waypoints - 1`` random points to a random target in box."""
-    paths = [_straight_steps(start, rng.uniform(box[0], box[1], (waypoints, 3))) for _ in range(n)]
+def pad_paths(paths: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Stack paths of control-step targets (each (k_i, 3)) into (n, max k_i, 3), each padded by repeating its
+    last target (a control step that stays put); returns (paths, (n,) int32 lengths)."""
     length = max(len(p) for p in paths)
     arr = np.stack([np.concatenate([p, np.repeat(p[-1:], length - len(p), 0)]) for p in paths])
     return arr, np.array([len(p) for p in paths], np.int32)
 
 
+def _paths(rng: np.random.Generator, start: np.ndarray, box: np.ndarray, n: int, waypoints: int):
+    """n random paths (lists of (k, 3) targets) from ``start`` through ``waypoints - 1`` random points to a
+    random target in box."""
+    return [np.stack(_straight_steps(start, rng.uniform(box[0], box[1], (waypoints, 3)))) for _ in range(n)]
+
+
 def _run_paths(model: SceneModel, starts: sim.SimState, quats: jax.Array, path: np.ndarray, chunk: int,
                bar=None):
-    """Follow each path (n, L, 3) from its start state (batched, n) with control steps, ``chunk`` at a time
-    (the last chunk padded, so that one compiled program serves all); returns the final states."""
-    run = _run_paths_fn(model)
+    """Follow each path (n, L, 3) from its start state (batched, n) with control steps, ``chunk`` at a time;
+    returns the final states.
+
+    One compiled control step (:func:`_step_fn`) serves every path length, and the batches are padded to a
+    power of two (at least :data:`MIN_BATCH`, at most ``chunk``) by repeating the last path, so that sets of
+    different sizes and path lengths reuse a few programs: compiling one takes about 35 s on a 2-core CPU,
+    running a control step on 64 paths about 0.2 s.
+    """
+    step = _step_fn(model)
     n = len(path)
-    chunk = min(chunk, n)
+    size = batch_size(n, chunk)
     outs = []
-    for i in range(0, n, chunk):
-        idx = np.minimum(np.arange(i, i + chunk), n - 1)
-        take = min(chunk, n - i)
-        part = _take((starts, quats), idx)
-        s, _ = run(part[0], part[1], jnp.asarray(path[idx]))
+    for i in range(0, n, size):
+        idx = np.minimum(np.arange(i, i + size), n - 1)
+        take = min(size, n - i)
+        s, q = _take((starts, quats), idx)
+        for targets in np.swapaxes(path[idx], 0, 1):
+            s = step(s, jnp.asarray(targets), q)
         outs.append(_take(s, np.arange(take)))
         if bar is not None:
             bar.update(take)
     return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
 
 
+#: Smallest batch a goal-generation program is compiled for (the 8 orientations of the zeta sets).
+MIN_BATCH = 8
+
 _RUNNERS: dict = {}
+
+
+def batch_size(n: int, chunk: int) -> int:
+    """The batch the programs run ``n`` items in: the power of two >= n, at least MIN_BATCH, at most chunk."""
+    return int(min(max(chunk, 1), max(MIN_BATCH, 1 << max(n - 1, 0).bit_length())))
 
 
 def _take(tree, idx):
@@ -197,31 +218,27 @@ def _take(tree, idx):
     return jax.tree.map(lambda a: a[idx], tree)
 
 
-def _run_paths_fn(model: SceneModel):
-    """jit of following a batch of paths of control steps (cached per model): starts (n,), quats (n, 4),
-    paths (n, L, 3) -> (final states (n,), any step rejected (n,)). The settles are packed by
-    :func:`mjx_dlo.sim.move_tcp_batch` (equal to vmap of :func:`mjx_dlo.sim.move_tcp`)."""
-    key = ("paths", id(model))
+def _step_fn(model: SceneModel):
+    """jit of one control step of a batch (cached per model): states (n,), targets (n, 3), quats (n, 4) ->
+    states (n,). The settles are packed by :func:`mjx_dlo.sim.move_tcp_batch` (equal to vmap of
+    :func:`mjx_dlo.sim.move_tcp`)."""
+    key = ("step", id(model))
     if key not in _RUNNERS:
-        def run(starts, quats, paths):
-            def body(s, targets):
-                s = sim.move_tcp_batch(model, s, targets, quats)
-                return s, s.rejected
-            s, rejected = jax.lax.scan(body, starts, jnp.swapaxes(paths, 0, 1))
-            return s, jnp.any(rejected, axis=0)
-
-        _RUNNERS[key] = jax.jit(run)
+        _RUNNERS[key] = jax.jit(lambda s, targets, quats: sim.move_tcp_batch(model, s, targets, quats))
     return _RUNNERS[key]
 
 
 def start_states(model: SceneModel, zetas: np.ndarray) -> sim.SimState:
     """:func:`start_state` for several orientations (n, 2) at once (batched SimState); (n, 3) gripper angles
-    (a z angle too) are taken as well, by the same compiled program (zetas get a zero z angle)."""
+    (a z angle too) are taken as well, by the same compiled program (zetas get a zero z angle). The batch is
+    padded to a multiple of MIN_BATCH, so that one program serves one orientation as well as eight."""
     key = ("starts", id(model))
     if key not in _RUNNERS:
         _RUNNERS[key] = jax.jit(jax.vmap(lambda z: start_state(model, z)))
-    z = jnp.asarray(zetas, jnp.float64).reshape(-1, np.shape(zetas)[-1])
-    return _RUNNERS[key](jnp.pad(z, ((0, 0), (0, 3 - z.shape[1]))))
+    z = np.asarray(zetas, np.float64).reshape(-1, np.shape(zetas)[-1])
+    n = len(z)
+    z = np.pad(z, ((0, -n % MIN_BATCH), (0, 3 - z.shape[1])))
+    return _take(_RUNNERS[key](jnp.asarray(z)), np.arange(n))
 
 
 def generate(
@@ -259,24 +276,25 @@ def generate(
     zeta_of = np.repeat(np.arange(len(zetas)), per)
     bar = tqdm(total=per * len(zetas), desc=f"goals {name}", unit="goal", disable=not progress)
     if procedure == "paths":
-        paths, lens = zip(*[_paths(rng, np.asarray(starts.tcp_pos[k]), boxes.goal_box(z, size), per, waypoints)
-                            for k, z in enumerate(zetas)], strict=True)
-        length = max(p.shape[1] for p in paths)
-        path = np.concatenate([np.concatenate([p, np.repeat(p[:, -1:], length - p.shape[1], 1)], 1) for p in paths])
-        plen = np.concatenate(lens)
+        path, plen = pad_paths([p for k, z in enumerate(zetas)
+                                for p in _paths(rng, np.asarray(starts.tcp_pos[k]), boxes.goal_box(z, size), per,
+                                                waypoints)])
         pick = jax.tree.map(lambda a: a[zeta_of], (starts, quats))
         states = _run_paths(model, pick[0], pick[1], path, chunk, bar)
     else:
-        finals = []
-        for k, z in enumerate(zetas):
-            s = jax.tree.map(lambda a: a[k : k + 1], starts)  # noqa: B023
-            box = boxes.goal_box(z, size)
-            for t in rng.uniform(box[0], box[1], (per, 3)):  # the paper's chain: each from where the last ended
-                steps = np.stack(_straight_steps(np.asarray(s.tcp_pos[0]), t[None]))
-                s, _ = _run_paths_fn(model)(s, quats[k : k + 1], jnp.asarray(steps)[None])
-                finals.append(s)
-                bar.update(1)
-        states = jax.tree.map(lambda *a: jnp.concatenate(a), *finals)
+        # The chains of all orientations advance together, target by target; each target's straight steps
+        # are padded to the longest chain's by repeating its end (a control step that stays put).
+        boxes_ = [boxes.goal_box(z, size) for z in zetas]
+        targets = np.stack([rng.uniform(b[0], b[1], (per, 3)) for b in boxes_], axis=1)  # (per, zetas, 3)
+        s, finals = starts, []
+        for t in targets:
+            path_j, _ = pad_paths([np.stack(_straight_steps(p, t_k[None]))
+                                   for p, t_k in zip(np.asarray(s.tcp_pos), t, strict=True)])
+            s = _run_paths(model, s, quats, path_j, chunk)
+            finals.append(s)
+            bar.update(len(zetas))
+        order = np.arange(per * len(zetas)).reshape(per, len(zetas)).T.reshape(-1)  # zeta-major, as paths
+        states = _take(jax.tree.map(lambda *a: jnp.concatenate(a), *finals), order)
         path, plen = np.full((len(zeta_of), 1, 3), np.nan), np.zeros(len(zeta_of), np.int32)
     bar.close()
     pts = jax.vmap(lambda s: sim.features(model, s))(states)

@@ -83,11 +83,12 @@ def test_success_thresholds_and_episode_length(model, seen):
     assert mjx_dlo.make("orientation", goals=g, model=model).episode_length == 100
     assert env3.episode_length == 300
     s5, s3 = env5.reset_to(0), env3.reset_to(0)
+    step5, step3 = jax.jit(env5.step), jax.jit(env3.step)
     for k in range(3):
         assert not bool(s5.truncated)
         # replay the goal's own path: the error shrinks to zero, crossing both thresholds
         a = (g.path[0, k] - s5.sim.tcp_pos) / goals.ACTION_SCALE
-        s5, s3 = env5.step(s5, a), env3.step(s3, a)
+        s5, s3 = step5(s5, a), step3(s3, a)
         err = float(s5.metrics["max_error"])
         assert bool(s5.done) == (err < 0.05) and bool(s3.done) == (err < 0.03)
     assert bool(s5.truncated) and int(s5.steps) == 3
