@@ -259,7 +259,9 @@ def generate(
       procedure: ``paths`` (each goal by its own path from the episode start) or ``sequential`` (the paper's:
         one chain of random targets per orientation, without reset; each goal's path is then unknown).
       waypoints: points per random path (the last is the target).
-      chunk: goals simulated at once (vmap).
+      chunk: most goals simulated at once (packed settles); smaller sets run in a batch padded to a power
+        of two (at least :data:`MIN_BATCH`), so that sets of any size and path length share a few
+        compiled programs. ``sequential`` advances the chains of all orientations together.
     """
     if name not in SETS:
         raise ValueError(f"unknown goal set {name!r}; choose from {sorted(SETS)}")
