@@ -213,6 +213,11 @@ def batch_size(n: int, chunk: int) -> int:
     return int(min(max(chunk, 1), max(MIN_BATCH, 1 << max(n - 1, 0).bit_length())))
 
 
+def start_batch(n: int) -> int:
+    """The batch :func:`start_states` runs ``n`` orientations in: n rounded up to a multiple of MIN_BATCH."""
+    return -(-n // MIN_BATCH) * MIN_BATCH
+
+
 def _take(tree, idx):
     """Index every leaf of a batched pytree."""
     return jax.tree.map(lambda a: a[idx], tree)
@@ -231,13 +236,13 @@ def _step_fn(model: SceneModel):
 def start_states(model: SceneModel, zetas: np.ndarray) -> sim.SimState:
     """:func:`start_state` for several orientations (n, 2) at once (batched SimState); (n, 3) gripper angles
     (a z angle too) are taken as well, by the same compiled program (zetas get a zero z angle). The batch is
-    padded to a multiple of MIN_BATCH, so that one program serves one orientation as well as eight."""
+    padded to :func:`start_batch`, so that one program serves one orientation as well as eight."""
     key = ("starts", id(model))
     if key not in _RUNNERS:
         _RUNNERS[key] = jax.jit(jax.vmap(lambda z: start_state(model, z)))
     z = np.asarray(zetas, np.float64).reshape(-1, np.shape(zetas)[-1])
     n = len(z)
-    z = np.pad(z, ((0, -n % MIN_BATCH), (0, 3 - z.shape[1])))
+    z = np.pad(z, ((0, start_batch(n) - n), (0, 3 - z.shape[1])))
     return _take(_RUNNERS[key](jnp.asarray(z)), np.arange(n))
 
 

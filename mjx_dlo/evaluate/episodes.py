@@ -146,12 +146,12 @@ def reset_program(env, with_theta: bool):
 def start_states(env, theta: np.ndarray):
     """Episode starts (a batched SimState, n) for start angles theta (n, 3) rad: the arm at home with the gripper
     turned to theta, settled (:func:`mjx_dlo.goals.start_state`). Run by the program that made the environment's
-    own starts (:func:`mjx_dlo.goals.start_states`), in batches of its size (the orientations, padded to a
-    multiple of :data:`mjx_dlo.goals.MIN_BATCH`), so nothing new is compiled."""
+    own starts (:func:`mjx_dlo.goals.start_states`), in batches of its size (:func:`mjx_dlo.goals.start_batch` of the
+    orientations), so nothing new is compiled."""
     theta = np.asarray(theta, np.float64).reshape(-1, 3)
     if env.mode == "orientation":
         return jax.tree.map(lambda a: jnp.repeat(a[:1], len(theta), 0), env.starts)
-    size = -(-len(env.start_zetas) // goals_lib.MIN_BATCH) * goals_lib.MIN_BATCH
+    size = goals_lib.start_batch(len(env.start_zetas))
     parts = []
     for rows, take in _batches(len(theta), size):
         pad = np.concatenate([rows, np.full(size - len(rows), rows[-1])]) if len(rows) < size else rows
