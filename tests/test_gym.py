@@ -33,11 +33,16 @@ def test_gymnasium_env_checker(small_env):
 def test_vector_env(small_env):
     venv = DloVectorEnv(env=small_env, num_envs=8)
     obs, _ = venv.reset(seed=0)
+    venv.action_space.seed(0)  # the actions were unseeded: a random action could reach a goal early
     assert obs.shape == (8, 30)
-    for _ in range(4):
+    ended_early = np.zeros(8, bool)  # reached the goal before the episode length (then reset at once)
+    for k in range(4):
         obs, reward, terminated, truncated, info = venv.step(venv.action_space.sample())
         assert reward.shape == (8,) and np.all(np.isfinite(obs))
-    assert np.all(truncated)  # all reached the episode length together ...
-    assert np.all(np.asarray(venv._state.steps) == 0)  # ... and were reset in the same step
+        ended_early |= terminated & (k < 3)
+    assert not np.all(ended_early)
+    full = ~ended_early
+    assert np.all(truncated[full])  # those that ran the whole episode reached its length together ...
+    assert np.all(np.asarray(venv._state.steps)[full] == 0)  # ... and were reset in the same step
     with pytest.raises(ValueError, match="shape"):
         venv.step(np.zeros((3, 3)))
