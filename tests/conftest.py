@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import os
 
 import jax
 import pytest
@@ -32,11 +33,14 @@ def _release_compiled_programs():
 
 @pytest.fixture(scope="module")
 def compile_cache(request):
-    """JAX's persistent compilation cache in .pytest_cache (the same programs compile in several tests)."""
-    import jax
+    """JAX's persistent compilation cache in .pytest_cache (the same programs compile in several tests).
+
+    One folder per pytest-xdist worker: without a size limit JAX writes its cache files unlocked, so a worker
+    could read another's half-written file."""
     from jax.experimental.compilation_cache import compilation_cache as cc
 
-    folder, old = str(request.config.cache.mkdir("jax-compile")), jax.config.jax_compilation_cache_dir
+    folder = str(request.config.cache.mkdir("jax-compile" + os.environ.get("PYTEST_XDIST_WORKER", "")))
+    old = jax.config.jax_compilation_cache_dir
     jax.config.update("jax_compilation_cache_dir", folder)
     cc.reset_cache()
     yield folder

@@ -18,11 +18,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def cli_env(tmp_path_factory, request):
+def cli_env(tmp_path_factory, compile_cache):
     """Environment of the CLI runs: a temporary MJX_DLO_CACHE (goal sets generated afresh, shared by the tests
-    of this module) and JAX's persistent compilation cache in .pytest_cache."""
+    of this module) and JAX's persistent compilation cache in .pytest_cache (tests/conftest.py)."""
     return {**os.environ, "MJX_DLO_CACHE": str(tmp_path_factory.mktemp("cache")), "PYTHONPATH": str(ROOT),
-            "JAX_COMPILATION_CACHE_DIR": str(request.config.cache.mkdir("jax-compile"))}
+            "JAX_COMPILATION_CACHE_DIR": compile_cache}
 
 
 def run_cli(args: list[str], env: dict, timeout: int = 400) -> subprocess.CompletedProcess:
