@@ -7,11 +7,13 @@ fastest timestep of a sweep (0.02 to 10 s) that settles to the JAX equilibrium. 
 each control step of a JAX walk from the same start: the median distance of the feature points must be at most
 0.1 mm, and the 90th percentile over the control steps on the same branch at most 1 mm (the control steps on the
 other branch, over 1 cm apart, are counted). MuJoCo runs that setting again after the JAX rows, and the faster
-of its two runs sets the ratios (the machine's speed drifts). Also reported: compile time, Newton iterations,
-peak memory (in a subprocess per batch size), and a profile of one Newton iteration (one chunk of bent bars on
-one core, as each host device runs it).
+of its two runs sets the table's ratios. The machine's speed drifts by up to 2x within minutes, so the headline
+ratio (256 environments) is measured once more by ``benchmarks.ab``: both engines in one process, in alternating
+rounds of a few seconds, a ratio per round. Also reported: compile time, Newton iterations, peak memory (in a
+subprocess per batch size), and a profile of one Newton iteration (one chunk of bent bars on one core, as each
+host device runs it).
 
-    python -m benchmarks.sim                      # the full table (a few minutes on 2 cores)
+    python -m benchmarks.sim --devices 2          # the full table (about 15 minutes on 2 cores)
     python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
 """
 
@@ -233,6 +235,9 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=64, help="also run sim.move_tcp_batch with this chunk size")
     ap.add_argument("--chords", type=int, nargs="*", default=[],
                     help="also run move_tcp_batch with these chord values (Newton steps per factorisation - 1)")
+    ap.add_argument("--ab-batch", type=int, default=256,
+                    help="JAX environments of the alternating-rounds ratio (benchmarks.ab; 0 to skip)")
+    ap.add_argument("--ab-rounds", type=int, default=7, help="rounds of the alternating-rounds ratio")
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--json", help="write the results here as JSON")
     args = ap.parse_args()
@@ -241,6 +246,12 @@ def main() -> None:
         kind, *rest = args.worker
         if kind == "jax":
             out = bench_jax(*(int(r) for r in rest))
+        elif kind == "ab":
+            from benchmarks.ab import interleaved
+
+            batch, rounds, devices, chunk, mujoco_envs, *hs = rest
+            out = interleaved(int(batch), 3, int(devices), int(chunk), [float(h) for h in hs], int(rounds),
+                              int(mujoco_envs), os.cpu_count() or 1)
         else:
             if hasattr(os, "sched_setaffinity"):  # one core, before JAX starts its threads
                 os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -270,8 +281,9 @@ def main() -> None:
         # The same settled shape: a median within 0.1 mm, and 90% of the control steps that stay on the same
         # branch within 1 mm (the tolerance of tests/test_sim.py's statics). Past that, the velocity stop
         # (1e-4 m/s, a displacement of 1e-4 h per step) leaves the bar visibly short of its equilibrium.
-        fits = row["same_start"]["median_mm"] <= 0.1 and row["same_start"]["p90_mm"] <= 1.0
-        if fits and row["warnings"] == 0 and (best is None or row["ctrl_steps_per_s"] > best["ctrl_steps_per_s"]):
+        row["fits"] = (row["same_start"]["median_mm"] <= 0.1 and row["same_start"]["p90_mm"] <= 1.0
+                       and row["warnings"] == 0)
+        if row["fits"] and (best is None or row["ctrl_steps_per_s"] > best["ctrl_steps_per_s"]):
             best = row
     if best is None:
         raise SystemExit("no MuJoCo timestep settled to the JAX equilibrium (median 0.1 mm, p90 1 mm; same starts)")
@@ -312,6 +324,16 @@ def main() -> None:
     except ImportError:
         print('MJX-Warp not installed: `pip install -e ".[warp]"`, then `python -m benchmarks.warp`.')
 
+    ab = None
+    if args.ab_rounds and args.ab_batch:
+        # The headline ratio once more, from rates measured next to each other (benchmarks.ab): the chosen
+        # timestep and the two qualifying ones with the fewest mj_steps per control step, the fastest of them
+        # in each round setting that round's ratio.
+        fit = sorted((r for r in sweep if r["fits"]), key=lambda r: r["mj_steps_per_ctrl"])
+        hs = sorted({best["timestep_s"], *(r["timestep_s"] for r in fit[:2])}, reverse=True)
+        env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={args.devices}"} if args.devices > 1 else None
+        ab = _subprocess(["ab", *map(str, [args.ab_batch, args.ab_rounds, args.devices, args.chunk or 64,
+                                           args.mujoco_envs, *hs])], env)
     prof_chunk = args.chunk or 64
     prof = _subprocess(["profile", str(prof_chunk)])["profile"]
     print("\n| MuJoCo C timestep | control steps/s | mj_step per control step | same starts: median / p90 distance "
@@ -333,12 +355,18 @@ def main() -> None:
             print(f"| {r['engine']} | {r['batch']} | {r['ctrl_steps_per_s']:.1f} | {r['ratio_vs_mujoco']:.1f} | "
                   f"{r['newton_iters_mean']:.1f} / {r['newton_iters_batch_max_mean']:.1f} | "
                   f"{r['peak_rss_gb']:.2f} GB |")
+    if ab is not None:
+        from benchmarks.ab import table
+
+        print(f"\nMuJoCo C and the JAX engine at {ab['batch']} environments in alternating rounds "
+              f"({ab['steps_per_round']} control steps each; benchmarks.ab), control steps/s:\n")
+        print(table(ab))
     print(f"\nOne Newton iteration on one core, a chunk of {prof_chunk} bent bars, microseconds per environment:")
     for name, us in prof:
         print(f"  {name:28s} {us:8.1f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"rows": rows, "mujoco_sweep": sweep, "profile": prof}, f, indent=1)
+            json.dump({"rows": rows, "mujoco_sweep": sweep, "interleaved": ab, "profile": prof}, f, indent=1)
 
 
 if __name__ == "__main__":

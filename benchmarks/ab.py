@@ -1,0 +1,150 @@
+"""The JAX engine's ratio to MuJoCo C measured in alternating rounds, so that the machine's drift cancels.
+
+``benchmarks.sim`` times MuJoCo C and each JAX batch size minutes apart. On a shared VM whose speed moves by up
+to 2x within minutes, a ratio of two such rates can be off by as much (its 2026-12-18 table put 256 environments
+at 19.0x, with MuJoCo C timed in a slow spell; these rounds gave 9.5-10.8x that hour). Here one process runs both
+engines' random walks in alternating rounds of a few seconds and computes a ratio per round from two rates
+measured next to each other. MuJoCo C runs each candidate timestep every round, and the fastest of them that
+round sets the ratio (the conservative choice for the JAX engine). Each round also reports the share of CPU time
+that the kernel counted as stolen by the hypervisor (``steal`` in ``/proc/stat``).
+
+    python -m benchmarks.ab                                   # 256 environments on 2 host devices, 2 s and 1 s
+    python -m benchmarks.ab --batch 1024 --timesteps 2.0 --rounds 9
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+
+def cpu_times() -> np.ndarray:
+    """The machine's aggregate CPU times from ``/proc/stat`` (user, nice, system, idle, iowait, irq, softirq,
+    steal), clock ticks; zeros where the file does not exist."""
+    try:
+        with open("/proc/stat") as f:
+            return np.array(f.readline().split()[1:9], dtype=float)
+    except OSError:
+        return np.zeros(8)
+
+
+def steal_share(before: np.ndarray, after: np.ndarray) -> float:
+    """Fraction of CPU time the hypervisor took between two :func:`cpu_times` readings (nan without data)."""
+    d = after - before
+    return float(d[7] / d.sum()) if d.sum() > 0 else float("nan")
+
+
+def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: list[float], rounds: int,
+                mujoco_envs: int, threads: int) -> dict:
+    """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
+    JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices) for ``rounds``
+    rounds of ``steps`` control steps each, every engine continuing its own random walk
+    (``benchmarks.sim.commands``) from round to round.
+
+    Returns a dict: per round, the control steps/s of every engine, the ratio (JAX over the fastest MuJoCo C
+    timestep of that round), the JAX engine's mean Newton iterations and the steal share; and the median,
+    smallest and largest ratio. The process must have been started with ``devices`` host devices
+    (``XLA_FLAGS``, see :func:`main`)."""
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.sim import DOWN, commands, env_mesh
+    from mjx_dlo import sim
+
+    if len(jax.devices()) < devices:
+        raise SystemExit(f"{devices} host devices asked for, JAX has {len(jax.devices())}: set XLA_FLAGS="
+                         f"--xla_force_host_platform_device_count={devices} before JAX starts")
+    model = sim.load()
+    mesh, put = env_mesh(devices)
+    walk = commands(batch, rounds * steps + 1)
+    quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
+    move = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk, mesh=mesh))
+    state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(move(state, put(walk[0]), quat))  # compiles; the untimed first step
+    compile_s = time.perf_counter() - t0
+
+    refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads) for h in timesteps}
+    mj_walk = commands(mujoco_envs, rounds * steps + 1)
+    mj_quat = np.broadcast_to(DOWN, (mujoco_envs, 4))
+    mj_states = {}
+    for h, ref in refs.items():  # the untimed first step (compiles the IK of the backend)
+        mj_states[h] = ref.move_tcp_batch([ref.init() for _ in range(mujoco_envs)], mj_walk[0], mj_quat)
+
+    out = []
+    for r in range(rounds):
+        ks = range(1 + r * steps, 1 + (r + 1) * steps)
+        c0 = cpu_times()
+        rates = {}
+        for h, ref in refs.items():
+            t0 = time.perf_counter()
+            for k in ks:
+                mj_states[h] = ref.move_tcp_batch(mj_states[h], mj_walk[k], mj_quat)
+            rates[f"mujoco C h={h:g} s"] = mujoco_envs * steps / (time.perf_counter() - t0)
+        iters = []
+        t0 = time.perf_counter()
+        for k in ks:
+            state = jax.block_until_ready(move(state, put(walk[k]), quat))
+            iters.append(float(np.mean(state.iterations)))
+        jax_rate = batch * steps / (time.perf_counter() - t0)
+        best = max(rates.values())
+        row = {"round": r + 1, **rates, "jax": jax_rate, "ratio": jax_rate / best,
+               "newton_iters_mean": float(np.mean(iters)), "steal": steal_share(c0, cpu_times())}
+        print(json.dumps(row), flush=True)
+        out.append(row)
+    ratios = np.array([row["ratio"] for row in out])
+    return {"batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
+            "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s, "rounds": out,
+            "ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
+            "ratio_max": float(ratios.max())}
+
+
+def table(res: dict) -> str:
+    """The rounds of :func:`interleaved` as a Markdown table, with the median ratio."""
+    engines = [k for k in res["rounds"][0] if k.startswith("mujoco")]
+    head = " | ".join(engines)
+    lines = [f"| round | {head} | JAX, {res['batch']} envs, {res['devices']} devices | ratio | "
+             "Newton iterations | steal |",
+             "|---" * (len(engines) + 5) + "|"]
+    for row in res["rounds"]:
+        mj = " | ".join(f"{row[e]:.1f}" for e in engines)
+        lines.append(f"| {row['round']} | {mj} | {row['jax']:.1f} | {row['ratio']:.1f} | "
+                     f"{row['newton_iters_mean']:.2f} | {100 * row['steal']:.0f}% |")
+    lines.append(f"\nratio vs MuJoCo C, per round: median {res['ratio_median']:.1f}x "
+                 f"(range {res['ratio_min']:.1f}-{res['ratio_max']:.1f}x over {len(res['rounds'])} rounds)")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=256, help="JAX environments")
+    ap.add_argument("--devices", type=int, default=2, help="host devices the JAX batch is split over")
+    ap.add_argument("--chunk", type=int, default=64, help="sim.move_tcp_batch's chunk")
+    ap.add_argument("--timesteps", type=float, nargs="+", default=[2.0, 1.0],
+                    help="MuJoCo C timesteps, s (the fastest of them in each round sets its ratio)")
+    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--steps", type=int, default=3, help="control steps per engine and round")
+    ap.add_argument("--mujoco-envs", type=int, default=16)
+    ap.add_argument("--json", help="write the result here as JSON")
+    args = ap.parse_args()
+    if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1:
+        raise SystemExit("--rounds, --steps, --batch and --devices must be positive")
+    if args.batch % args.devices:
+        raise SystemExit(f"--batch {args.batch} does not split evenly over {args.devices} devices")
+    if args.devices > 1:  # before JAX starts: one host device per thread
+        flag = f"--xla_force_host_platform_device_count={args.devices}"
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
+    res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
+                      args.mujoco_envs, os.cpu_count() or 1)
+    print(table(res))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
