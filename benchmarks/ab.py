@@ -21,6 +21,11 @@ import time
 
 import numpy as np
 
+from benchmarks.sim import DOWN, commands, env_mesh, host_devices_flag
+
+#: Control steps per engine and round (a few seconds each on 2 cores).
+STEPS_PER_ROUND = 3
+
 
 def cpu_times() -> np.ndarray:
     """The machine's aggregate CPU times from ``/proc/stat`` (user, nice, system, idle, iowait, irq, softirq,
@@ -52,12 +57,11 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     import jax
     import jax.numpy as jnp
 
-    from benchmarks.sim import DOWN, commands, env_mesh
     from mjx_dlo import sim
 
     if len(jax.devices()) < devices:
         raise SystemExit(f"{devices} host devices asked for, JAX has {len(jax.devices())}: set XLA_FLAGS="
-                         f"--xla_force_host_platform_device_count={devices} before JAX starts")
+                         f"{host_devices_flag(devices)} before JAX starts")
     model = sim.load()
     mesh, put = env_mesh(devices)
     walk = commands(batch, rounds * steps + 1)
@@ -127,7 +131,7 @@ def main() -> None:
     ap.add_argument("--timesteps", type=float, nargs="+", default=[2.0, 1.0],
                     help="MuJoCo C timesteps, s (the fastest of them in each round sets its ratio)")
     ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--steps", type=int, default=3, help="control steps per engine and round")
+    ap.add_argument("--steps", type=int, default=STEPS_PER_ROUND, help="control steps per engine and round")
     ap.add_argument("--mujoco-envs", type=int, default=16)
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
@@ -136,8 +140,7 @@ def main() -> None:
     if args.batch % args.devices:
         raise SystemExit(f"--batch {args.batch} does not split evenly over {args.devices} devices")
     if args.devices > 1:  # before JAX starts: one host device per thread
-        flag = f"--xla_force_host_platform_device_count={args.devices}"
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {host_devices_flag(args.devices)}".strip()
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
                       args.mujoco_envs, os.cpu_count() or 1)
     print(table(res))

@@ -30,8 +30,9 @@ def main() -> None:
     ap.add_argument("--reset", type=int, default=8, help="start the bars over from rest every this many steps")
     ap.add_argument("--watchdog", type=float, default=120.0, help="seconds one control step may take")
     args = ap.parse_args()
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={args.devices}")
+    from benchmarks.sim import host_devices_flag
+
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {host_devices_flag(args.devices)}".strip()
     import warnings
 
     import jax

@@ -47,6 +47,11 @@ def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
     return np.stack(out)
 
 
+def host_devices_flag(devices: int) -> str:
+    """The ``XLA_FLAGS`` entry that gives JAX ``devices`` host (CPU) devices; set before JAX starts."""
+    return f"--xla_force_host_platform_device_count={devices}"
+
+
 def env_mesh(devices: int):
     """(mesh, put): a 1-D mesh over the first ``devices`` devices (None for one) and a function that places an
     array (or a pytree of them) with its leading (environment) axis split over it."""
@@ -247,11 +252,11 @@ def main() -> None:
         if kind == "jax":
             out = bench_jax(*(int(r) for r in rest))
         elif kind == "ab":
-            from benchmarks.ab import interleaved
+            from benchmarks.ab import STEPS_PER_ROUND, interleaved
 
             batch, rounds, devices, chunk, mujoco_envs, *hs = rest
-            out = interleaved(int(batch), 3, int(devices), int(chunk), [float(h) for h in hs], int(rounds),
-                              int(mujoco_envs), os.cpu_count() or 1)
+            out = interleaved(int(batch), STEPS_PER_ROUND, int(devices), int(chunk), [float(h) for h in hs],
+                              int(rounds), int(mujoco_envs), os.cpu_count() or 1)
         else:
             if hasattr(os, "sched_setaffinity"):  # one core, before JAX starts its threads
                 os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -295,8 +300,7 @@ def main() -> None:
             configs.append((1, args.chunk, None))
             configs += [(1, args.chunk, None, c) for c in args.chords if c != 1]
         if args.devices > 1 and b % args.devices == 0:  # packed, each device settling its own share
-            configs.append((args.devices, args.chunk, {"XLA_FLAGS": f"--xla_force_host_platform_device_count="
-                                                                    f"{args.devices}"}))
+            configs.append((args.devices, args.chunk, {"XLA_FLAGS": host_devices_flag(args.devices)}))
         reference = None  # the default (chord=1) run's final feature points, (b, 4, 3) m
         for devices, chunk, env, *chord in configs:
             row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk), *map(str, chord)], env)
@@ -331,7 +335,7 @@ def main() -> None:
         # in each round setting that round's ratio.
         fit = sorted((r for r in sweep if r["fits"]), key=lambda r: r["mj_steps_per_ctrl"])
         hs = sorted({best["timestep_s"], *(r["timestep_s"] for r in fit[:2])}, reverse=True)
-        env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={args.devices}"} if args.devices > 1 else None
+        env = {"XLA_FLAGS": host_devices_flag(args.devices)} if args.devices > 1 else None
         ab = _subprocess(["ab", *map(str, [args.ab_batch, args.ab_rounds, args.devices, args.chunk or 64,
                                            args.mujoco_envs, *hs])], env)
     prof_chunk = args.chunk or 64
