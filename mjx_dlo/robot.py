@@ -18,7 +18,6 @@ import numpy as np
 from flax import struct
 
 from mjx_dlo.transforms import (
-    axis_angle_to_mat,
     mat_to_quat,
     quat_mul,
     quat_to_mat,
@@ -41,18 +40,25 @@ WORKSPACE_TILT = 0.5
 
 @struct.dataclass
 class Arm:
-    """Kinematic constants of the Panda chain link1..link7, hand (copied out of an MjModel)."""
+    """Kinematic constants of the Panda chain link1..link7, hand (copied out of an MjModel).
+
+    The constant rotations (MuJoCo's body and site quaternions) are stored as matrices, computed once here,
+    so that a traced :func:`tcp_pose` holds only the arithmetic that depends on q. Converted inside the
+    chain, they made up about half of the 15,147 operations of a traced control step (``jit(vmap(move_tcp))``:
+    8,366 without them; ``benchmarks/RESULTS.md``, fifteenth session).
+    """
 
     base_pos: jax.Array  # (3,) world position of link0 at qpos0
-    base_quat: jax.Array  # (4,) world orientation of link0 at qpos0
+    base_rot: jax.Array  # (3, 3) world orientation of link0 at qpos0
     body_pos: jax.Array  # (8, 3) link1..link7, hand: position in the parent body frame
-    body_quat: jax.Array  # (8, 4) orientation in the parent body frame
+    body_rot: jax.Array  # (8, 3, 3) orientation in the parent body frame
     jnt_pos: jax.Array  # (7, 3) hinge anchor in its body frame
     jnt_axis: jax.Array  # (7, 3) unit hinge axis in its body frame
+    jnt_cross: jax.Array  # (7, 3, 3) [axis]_x, the cross-product matrix of jnt_axis (Rodrigues' K)
     jnt_ref: jax.Array  # (7,) qpos0 of the joints (MuJoCo rotates by q - qpos0)
     jnt_range: jax.Array  # (7, 2) joint limits [lo, hi], rad
     site_pos: jax.Array  # (3,) tcp site position in the hand frame
-    site_quat: jax.Array  # (4,) tcp site orientation in the hand frame
+    site_rot: jax.Array  # (3, 3) tcp site orientation in the hand frame
     qpos_adr: tuple[int, ...] = struct.field(pytree_node=False)  # qpos addresses of joint1..7
     dof_adr: tuple[int, ...] = struct.field(pytree_node=False)  # dof (qvel) addresses of joint1..7
 
@@ -88,17 +94,19 @@ def arm_from_model(m: mujoco.MjModel, prefix: str = "") -> Arm:
     mujoco.mj_kinematics(m, d)
     lo_hi = np.where(m.jnt_limited[joints, None], m.jnt_range[joints], [-np.inf, np.inf])
     f = jnp.asarray
+    axis = m.jnt_axis[joints]
     return Arm(
         base_pos=f(d.xpos[link0]),
-        base_quat=f(d.xquat[link0]),
+        base_rot=quat_to_mat(f(d.xquat[link0])),
         body_pos=f(m.body_pos[bodies]),
-        body_quat=f(m.body_quat[bodies]),
+        body_rot=jax.vmap(quat_to_mat)(f(m.body_quat[bodies])),
         jnt_pos=f(m.jnt_pos[joints]),
-        jnt_axis=f(m.jnt_axis[joints]),
+        jnt_axis=f(axis),
+        jnt_cross=f(np.cross(axis[:, None, :], -np.eye(3))),
         jnt_ref=f(m.qpos0[m.jnt_qposadr[joints]]),
         jnt_range=f(lo_hi),
         site_pos=f(m.site_pos[site]),
-        site_quat=f(m.site_quat[site]),
+        site_rot=quat_to_mat(f(m.site_quat[site])),
         qpos_adr=tuple(int(a) for a in m.jnt_qposadr[joints]),
         dof_adr=tuple(int(a) for a in m.jnt_dofadr[joints]),
     )
@@ -109,18 +117,20 @@ def _chain(arm: Arm, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax
 
     Returns TCP position (3,), TCP rotation (3, 3), joint anchors (7, 3) and world joint axes (7, 3).
     """
-    p, r = arm.base_pos, quat_to_mat(arm.base_quat)
+    p, r = arm.base_pos, arm.base_rot
     anchors, axes = [], []
     for i in range(N_JOINTS + 1):
         p = p + r @ arm.body_pos[i]
-        r = r @ quat_to_mat(arm.body_quat[i])
+        r = r @ arm.body_rot[i]
         if i < N_JOINTS:  # hinge at jnt_pos about jnt_axis, both in the body frame
             anchor = p + r @ arm.jnt_pos[i]
             anchors.append(anchor)
             axes.append(r @ arm.jnt_axis[i])
-            r = r @ axis_angle_to_mat(arm.jnt_axis[i], q[i] - arm.jnt_ref[i])
+            # Rodrigues: I + sin(a) K + (1 - cos(a)) K^2, K = [axis]_x (transforms.axis_angle_to_mat)
+            a, k = q[i] - arm.jnt_ref[i], arm.jnt_cross[i]
+            r = r @ (jnp.eye(3) + jnp.sin(a) * k + (1 - jnp.cos(a)) * (k @ k))
             p = anchor - r @ arm.jnt_pos[i]
-    return p + r @ arm.site_pos, r @ quat_to_mat(arm.site_quat), jnp.stack(anchors), jnp.stack(axes)
+    return p + r @ arm.site_pos, r @ arm.site_rot, jnp.stack(anchors), jnp.stack(axes)
 
 
 def tcp_pose(arm: Arm, q: jax.Array) -> tuple[jax.Array, jax.Array]:

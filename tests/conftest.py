@@ -1,14 +1,32 @@
-"""Shared fixtures: the default scene is compiled once per test session."""
+"""Shared fixtures: the default scene is compiled once per test session.
+
+The tests compile with LLVM's optimisations off (``--xla_backend_optimization_level=0``, unless ``XLA_FLAGS``
+already sets a level). Most of the suite's time is XLA compiling control steps, and about half of that is
+LLVM optimising the kernels: a packed control step (``sim.move_tcp_batch``) compiled in 23 s instead of 47 s,
+and ran its one step in 0.18 s instead of 0.11 s (``benchmarks/RESULTS.md``, fifteenth session). The HLO
+programs, XLA's own optimisation passes and the IEEE arithmetic are the same; the runtime paths that users
+run at full optimisation are the benchmarks' business. Subprocesses inherit it (see ``two_host_devices``).
+"""
 
 from __future__ import annotations
 
 import gc
 import os
 
-import jax
-import pytest
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
 
-from mjx_dlo import sim
+import jax  # noqa: E402  (after XLA_FLAGS: the backend reads them once, when it starts)
+import pytest  # noqa: E402
+
+from mjx_dlo import sim  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def two_host_devices() -> str:
+    """``XLA_FLAGS`` for a subprocess with 2 host devices, on top of the suite's own flags."""
+    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
 
 
 @pytest.fixture(scope="session")

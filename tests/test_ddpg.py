@@ -295,8 +295,8 @@ print(json.dumps({"diff": diff, "updates": int(two.learner.updates),
 """
 
 
-def test_two_devices_equal_one_device(compile_cache):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PYTHONPATH": str(ROOT),
+def test_two_devices_equal_one_device(compile_cache, two_host_devices):
+    env = {**os.environ, "XLA_FLAGS": two_host_devices, "PYTHONPATH": str(ROOT),
            "JAX_COMPILATION_CACHE_DIR": compile_cache}
     r = subprocess.run([sys.executable, "-c", TWO_DEVICES], cwd=ROOT, env=env, capture_output=True, text=True,
                        timeout=300)

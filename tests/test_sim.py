@@ -421,11 +421,11 @@ print(json.dumps({"devices": len(two.x.sharding.device_set), "iters": np.asarray
 """
 
 
-def test_move_tcp_batch_over_two_devices():
+def test_move_tcp_batch_over_two_devices(two_host_devices):
     """With a device mesh each device packs and settles its own share: the same result as one device, also
     when each share is settled in slices (``max_batch``, as on host devices past sim.MAX_MESH_BATCH)."""
     root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "PYTHONPATH": str(root)}
+    env = {**os.environ, "XLA_FLAGS": two_host_devices, "PYTHONPATH": str(root)}
     r = subprocess.run([sys.executable, "-c", TWO_DEVICES], cwd=root, env=env, capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
