@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 WORKER = r"""
 import json, sys, time
 import jax, jax.numpy as jnp, numpy as np
+import mjx_dlo
 from mjx_dlo import sim
 n, chunk = int(sys.argv[1]), int(sys.argv[2])
 model = sim.load()
@@ -32,7 +33,7 @@ s0 = jax.vmap(lambda _: sim.init(model))(jnp.arange(n))
 rng = np.random.default_rng(0)
 pos = jnp.asarray(np.asarray(s0.tcp_pos) + rng.uniform(-0.03, 0.03, (n, 3)))
 quat = s0.tcp_quat
-out = {}
+out = {"package": mjx_dlo.__file__}
 for name, f in (("vmap", jax.jit(jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q)))),
                 ("batch", jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk)))):
     t0 = time.perf_counter()
@@ -57,11 +58,16 @@ def measure(level: str, batch: int, chunk: int, tree: Path = ROOT) -> dict:
     if level != "default":
         flags.append(f"--xla_backend_optimization_level={level}")
     env = {**os.environ, "XLA_FLAGS": " ".join(flags), "PYTHONPATH": str(tree)}
-    r = subprocess.run([sys.executable, "-c", WORKER, str(batch), str(chunk)], env=env, capture_output=True,
-                       text=True, check=False)
+    # cwd = the tree: ``python -c`` puts the working directory first on sys.path, ahead of PYTHONPATH
+    r = subprocess.run([sys.executable, "-c", WORKER, str(batch), str(chunk)], cwd=tree, env=env,
+                       capture_output=True, text=True, check=False)
     if r.returncode:
         raise SystemExit(f"worker at level {level} failed:\n{r.stderr[-3000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    package = Path(out.pop("package")).resolve()
+    if not package.is_relative_to(tree.resolve()):
+        raise SystemExit(f"the worker imported mjx_dlo from {package}, not from {tree}")
+    return out
 
 
 def main() -> None:
