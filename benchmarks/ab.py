@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from benchmarks.sim import DOWN, commands, env_mesh, host_devices_flag
+from benchmarks.sim import DOWN, commands, env_mesh, host_devices_flag, xla_flags_with_host_devices
 
 #: Control steps per engine and round (a few seconds each on 2 cores).
 STEPS_PER_ROUND = 3
@@ -140,7 +140,7 @@ def main() -> None:
     if args.batch % args.devices:
         raise SystemExit(f"--batch {args.batch} does not split evenly over {args.devices} devices")
     if args.devices > 1:  # before JAX starts: one host device per thread
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {host_devices_flag(args.devices)}".strip()
+        os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
                       args.mujoco_envs, os.cpu_count() or 1)
     print(table(res))

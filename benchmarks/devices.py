@@ -30,9 +30,9 @@ def main() -> None:
     ap.add_argument("--reset", type=int, default=8, help="start the bars over from rest every this many steps")
     ap.add_argument("--watchdog", type=float, default=120.0, help="seconds one control step may take")
     args = ap.parse_args()
-    from benchmarks.sim import host_devices_flag
+    from benchmarks.sim import xla_flags_with_host_devices
 
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {host_devices_flag(args.devices)}".strip()
+    os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
     import warnings
 
     import jax

@@ -52,6 +52,12 @@ def host_devices_flag(devices: int) -> str:
     return f"--xla_force_host_platform_device_count={devices}"
 
 
+def xla_flags_with_host_devices(devices: int) -> str:
+    """This process's ``XLA_FLAGS`` with :func:`host_devices_flag` added: the value to set before JAX starts
+    (here or in a worker), keeping the user's own flags."""
+    return f"{os.environ.get('XLA_FLAGS', '')} {host_devices_flag(devices)}".strip()
+
+
 def env_mesh(devices: int):
     """(mesh, put): a 1-D mesh over the first ``devices`` devices (None for one) and a function that places an
     array (or a pytree of them) with its leading (environment) axis split over it."""
@@ -300,7 +306,7 @@ def main() -> None:
             configs.append((1, args.chunk, None))
             configs += [(1, args.chunk, None, c) for c in args.chords if c != 1]
         if args.devices > 1 and b % args.devices == 0:  # packed, each device settling its own share
-            configs.append((args.devices, args.chunk, {"XLA_FLAGS": host_devices_flag(args.devices)}))
+            configs.append((args.devices, args.chunk, {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)}))
         reference = None  # the default (chord=1) run's final feature points, (b, 4, 3) m
         for devices, chunk, env, *chord in configs:
             row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk), *map(str, chord)], env)
@@ -335,7 +341,7 @@ def main() -> None:
         # in each round setting that round's ratio.
         fit = sorted((r for r in sweep if r["fits"]), key=lambda r: r["mj_steps_per_ctrl"])
         hs = sorted({best["timestep_s"], *(r["timestep_s"] for r in fit[:2])}, reverse=True)
-        env = {"XLA_FLAGS": host_devices_flag(args.devices)} if args.devices > 1 else None
+        env = {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)} if args.devices > 1 else None
         ab = _subprocess(["ab", *map(str, [args.ab_batch, args.ab_rounds, args.devices, args.chunk or 64,
                                            args.mujoco_envs, *hs])], env)
     prof_chunk = args.chunk or 64
