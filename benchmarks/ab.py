@@ -10,6 +10,10 @@ that the kernel counted as stolen by the hypervisor (``steal`` in ``/proc/stat``
 
     python -m benchmarks.ab                                   # 256 environments on 2 host devices, 2 s and 1 s
     python -m benchmarks.ab --batch 1024 --timesteps 2.0 --rounds 9
+    python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
+
+With several ``--settle`` option sets (``benchmarks.branches.settles``), each runs its own JAX walk, one after
+the other within each round, and gets its own ratio.
 """
 
 from __future__ import annotations
@@ -44,19 +48,20 @@ def steal_share(before: np.ndarray, after: np.ndarray) -> float:
 
 
 def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: list[float], rounds: int,
-                mujoco_envs: int, threads: int) -> dict:
+                mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",)) -> dict:
     """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
-    JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices) for ``rounds``
-    rounds of ``steps`` control steps each, every engine continuing its own random walk
-    (``benchmarks.sim.commands``) from round to round.
+    JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices, once per named
+    option set in ``settle``) for ``rounds`` rounds of ``steps`` control steps each, every engine continuing its
+    own random walk (``benchmarks.sim.commands``) from round to round.
 
-    Returns a dict: per round, the control steps/s of every engine, the ratio (JAX over the fastest MuJoCo C
-    timestep of that round), the JAX engine's mean Newton iterations and the steal share; and the median,
-    smallest and largest ratio. The process must have been started with ``devices`` host devices
-    (``XLA_FLAGS``, see :func:`main`)."""
+    Returns a dict: per round, the control steps/s of every engine, the ratio of each JAX option set (over the
+    fastest MuJoCo C timestep of that round), its mean Newton iterations and the steal share; and per option
+    set the median, smallest and largest ratio. The process must have been started with ``devices`` host
+    devices (``XLA_FLAGS``, see :func:`main`)."""
     import jax
     import jax.numpy as jnp
 
+    from benchmarks.branches import settles
     from mjx_dlo import sim
 
     if len(jax.devices()) < devices:
@@ -66,11 +71,14 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     mesh, put = env_mesh(devices)
     walk = commands(batch, rounds * steps + 1)
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
-    move = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk, mesh=mesh))
-    state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
-    t0 = time.perf_counter()
-    state = jax.block_until_ready(move(state, put(walk[0]), quat))  # compiles; the untimed first step
-    compile_s = time.perf_counter() - t0
+    moves, states, compile_s = {}, {}, {}
+    for name in settle:
+        opts = settles()[name]
+        moves[name] = jax.jit(lambda s, p, q, o=opts: sim.move_tcp_batch(model, s, p, q, chunk=chunk, mesh=mesh, **o))
+        state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
+        t0 = time.perf_counter()
+        states[name] = jax.block_until_ready(moves[name](state, put(walk[0]), quat))  # compiles; untimed
+        compile_s[name] = time.perf_counter() - t0
 
     refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads) for h in timesteps}
     mj_walk = commands(mujoco_envs, rounds * steps + 1)
@@ -89,37 +97,47 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
             for k in ks:
                 mj_states[h] = ref.move_tcp_batch(mj_states[h], mj_walk[k], mj_quat)
             rates[f"mujoco C h={h:g} s"] = mujoco_envs * steps / (time.perf_counter() - t0)
-        iters = []
-        t0 = time.perf_counter()
-        for k in ks:
-            state = jax.block_until_ready(move(state, put(walk[k]), quat))
-            iters.append(float(np.mean(state.iterations)))
-        jax_rate = batch * steps / (time.perf_counter() - t0)
         best = max(rates.values())
-        row = {"round": r + 1, **rates, "jax": jax_rate, "ratio": jax_rate / best,
-               "newton_iters_mean": float(np.mean(iters)), "steal": steal_share(c0, cpu_times())}
+        row = {"round": r + 1, **rates}
+        for name, move in moves.items():
+            iters = []
+            t0 = time.perf_counter()
+            for k in ks:
+                states[name] = jax.block_until_ready(move(states[name], put(walk[k]), quat))
+                iters.append(float(np.mean(states[name].iterations)))
+            rate = batch * steps / (time.perf_counter() - t0)
+            row[f"jax {name}"] = {"rate": rate, "ratio": rate / best, "newton_iters_mean": float(np.mean(iters))}
+        row["steal"] = steal_share(c0, cpu_times())
         print(json.dumps(row), flush=True)
         out.append(row)
-    ratios = np.array([row["ratio"] for row in out])
+    summary = {}
+    for name in settle:
+        ratios = np.array([row[f"jax {name}"]["ratio"] for row in out])
+        summary[name] = {"ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
+                         "ratio_max": float(ratios.max())}
     return {"batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
             "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s, "rounds": out,
-            "ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
-            "ratio_max": float(ratios.max())}
+            "settle": {name: settles()[name] for name in settle}, "ratios": summary}
 
 
 def table(res: dict) -> str:
     """The rounds of :func:`interleaved` as a Markdown table, with the median ratio."""
     engines = [k for k in res["rounds"][0] if k.startswith("mujoco")]
-    head = " | ".join(engines)
-    lines = [f"| round | {head} | JAX, {res['batch']} envs, {res['devices']} devices | ratio | "
-             "Newton iterations | steal |",
-             "|---" * (len(engines) + 5) + "|"]
+    names = list(res["ratios"])
+    head = " | ".join(engines + [f"JAX {n}, {res['batch']} envs, {res['devices']} devices | ratio | Newton iterations"
+                                 for n in names])
+    lines = [f"| round | {head} | steal |", "|---" * (len(engines) + 3 * len(names) + 2) + "|"]
     for row in res["rounds"]:
-        mj = " | ".join(f"{row[e]:.1f}" for e in engines)
-        lines.append(f"| {row['round']} | {mj} | {row['jax']:.1f} | {row['ratio']:.1f} | "
-                     f"{row['newton_iters_mean']:.2f} | {100 * row['steal']:.0f}% |")
-    lines.append(f"\nratio vs MuJoCo C, per round: median {res['ratio_median']:.1f}x "
-                 f"(range {res['ratio_min']:.1f}-{res['ratio_max']:.1f}x over {len(res['rounds'])} rounds)")
+        cells = [f"{row[e]:.1f}" for e in engines]
+        for n in names:
+            j = row[f"jax {n}"]
+            cells += [f"{j['rate']:.1f}", f"{j['ratio']:.1f}", f"{j['newton_iters_mean']:.2f}"]
+        lines.append(f"| {row['round']} | {' | '.join(cells)} | {100 * row['steal']:.0f}% |")
+    lines.append("")
+    for n, r in res["ratios"].items():
+        lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C, per round: median "
+                     f"{r['ratio_median']:.1f}x (range {r['ratio_min']:.1f}-{r['ratio_max']:.1f}x over "
+                     f"{len(res['rounds'])} rounds)")
     return "\n".join(lines)
 
 
@@ -133,6 +151,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--steps", type=int, default=STEPS_PER_ROUND, help="control steps per engine and round")
     ap.add_argument("--mujoco-envs", type=int, default=16)
+    ap.add_argument("--settle", nargs="+", default=["default"], choices=["default", "converged"],
+                    help="named option sets of the JAX engine (benchmarks.branches.settles), each with its ratio")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
     if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1:
@@ -142,7 +162,7 @@ def main() -> None:
     if args.devices > 1:  # before JAX starts: one host device per thread
         os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
-                      args.mujoco_envs, os.cpu_count() or 1)
+                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle))
     print(table(res))
     if args.json:
         with open(args.json, "w") as f:

@@ -1,22 +1,30 @@
-"""Control step by control step, JAX against MuJoCo C: Newton iterations and which way the bar buckles.
+"""Control step by control step, from the same starts: which way the bar buckles, for each engine setting.
 
 The JAX control step is quasi-static (a path of equilibria, :func:`mjx_dlo.sim.move_tcp`); MuJoCo's is
 dynamic (the gripper moves, then the bar settles). Where the bar is compressed past its buckling load,
 both are right to end on either of two branches, and which one they pick depends on the path. This script
-measures how often they differ, on many control steps, each from the same start:
+measures, on many control steps each run from the same start, how far each setting of each engine ends from
+the reference, MuJoCo C's converged dynamics (h = 20 ms, settled below 1e-5 m/s):
 
-1. the JAX engine runs the random walk of `benchmarks/sim.py` (``move_tcp_batch``) and records the state
-   before every control step;
+1. the JAX engine runs the random walk of `benchmarks/sim.py` (``move_tcp_batch``, default options) and
+   records the state before every control step;
 2. MuJoCo's C engine runs each of those control steps again from the same state (``MujocoBackend.from_sim``,
-   at rest), on all cores;
-3. the feature points of the two are compared per control step: within 1 mm is the same equilibrium,
-   more than 1 cm apart is the other branch.
+   at rest, on all cores): the reference, and each candidate timestep (settled below 1e-4 m/s, as the speed
+   benchmarks run it);
+3. the JAX engine runs them again with each named set of options (``default``; ``converged``:
+   :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged, the defaults before 2026-12-18);
+4. per control step and setting, the largest feature-point distance to the reference: within 1 mm is the
+   same equilibrium, more than 1 cm apart the other branch.
 
     python -m benchmarks.branches                          # 128 environments x 6 control steps
-    python -m benchmarks.branches --xtol-path 1e-3         # the same with looser intermediate equilibria
+    python -m benchmarks.branches --seed 1 --mujoco-timesteps 2.0 0.5
+    python -m benchmarks.branches --options xtol_path=1e-3 chord=2      # also a row with these options
 
-The Newton iterations are grouped by count: control steps that stay off the buckling points take 2-6,
-those that cross one (a failed factorisation, then shifted steps) take more.
+So the same yardstick judges both engines' cheaper settings: the speed benchmarks compare the JAX engine with
+MuJoCo C at its fastest timestep whose same-branch control steps stay within 1 mm of the JAX equilibrium, and
+this table says how often each of them leaves the reference's branch. The JAX Newton iterations are also
+grouped by count (in the JSON): control steps that stay off the buckling points take 2-6, those that cross
+one (a failed factorisation, then shifted steps) take more.
 """
 
 from __future__ import annotations
@@ -91,41 +99,118 @@ def compare(iterations: np.ndarray, dist: np.ndarray) -> dict:
     return out
 
 
+def settles() -> dict[str, dict]:
+    """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults, and
+    :data:`sim.CONVERGED_PATH`."""
+    from mjx_dlo import sim
+
+    return {"default": {}, "converged": dict(sim.CONVERGED_PATH)}
+
+
+def parse_options(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings -> keyword options of ``sim.move_tcp_batch`` (ints for the integer options)."""
+    import inspect
+
+    from mjx_dlo import sim
+
+    known = [k for k, p in inspect.signature(sim.move_tcp_batch).parameters.items() if p.kind == p.KEYWORD_ONLY
+             and k not in ("mesh", "max_batch")]
+    ints = {"chord", "max_iter", "max_substeps", "chunk", "inner"}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise SystemExit(f"--options takes KEY=VALUE with KEY one of {known}, got {item!r}")
+        try:
+            out[key] = int(value) if key in ints else float(value)
+        except ValueError:
+            raise SystemExit(f"--options {key}: not a number: {value!r}") from None
+    return out
+
+
+def distances(feats: np.ndarray, ref: np.ndarray) -> dict:
+    """Largest feature-point distance per control step to the reference (both (n, 4, 3) m), summarised."""
+    d = np.linalg.norm(feats - ref, axis=-1).max(axis=-1)
+    same = d <= 1e-2
+    return {"median_mm": float(np.median(d) * 1e3),
+            "p90_same_branch_mm": float(np.percentile(d[same], 90) * 1e3) if same.any() else float("nan"),
+            "over_1mm_same_branch": int(np.sum((d > 1e-3) & same)), "other_branch": int(np.sum(~same)),
+            "control_steps": len(d), "_d": d}
+
+
+def table(res: dict) -> str:
+    """The rows of :func:`main` as a Markdown table."""
+    lines = ["| engine, setting | Newton iterations / mj_step per control step | median distance | "
+             "90th percentile (same branch) | over 1 mm (same branch) | other branch | largest net force |",
+             "|---|---|---|---|---|---|---|"]
+    for name, r in res["rows"].items():
+        work = f"{r['newton_iterations']:.2f}" if "newton_iterations" in r else f"{r['mj_steps']:.1f} mj_step"
+        force = f"{r['max_residual_n']:.1e} N" if "max_residual_n" in r else ""
+        lines.append(f"| {name} | {work} | {r['median_mm']:.4f} mm | {r['p90_same_branch_mm']:.4f} mm | "
+                     f"{r['over_1mm_same_branch']} | {r['other_branch']} of {r['control_steps']} | {force} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--envs", type=int, default=128, help="JAX environments (control steps per walk step)")
     ap.add_argument("--steps", type=int, default=6, help="control steps of the random walk")
-    ap.add_argument("--xtol-path", type=float, default=None, help="move_tcp_batch's xtol_path (default: its own)")
-    ap.add_argument("--chord", type=int, default=None, help="move_tcp_batch's chord (default: its own)")
-    ap.add_argument("--mujoco-timestep", type=float, default=0.02, help="MuJoCo's timestep, s")
-    ap.add_argument("--settle-tol", type=float, default=1e-5, help="MuJoCo settles below this vertex speed, m/s")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random walk (benchmarks.sim.commands)")
+    ap.add_argument("--settle", nargs="+", default=["default", "converged"], choices=["default", "converged"],
+                    help="named sim.move_tcp_batch options to rerun each control step with")
+    ap.add_argument("--options", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="also rerun with these sim.move_tcp_batch options (a row named 'custom')")
+    ap.add_argument("--mujoco-timesteps", type=float, nargs="*", default=[2.0],
+                    help="MuJoCo C timesteps to rerun each control step with, s (settled below 1e-4 m/s)")
+    ap.add_argument("--mujoco-timestep", type=float, default=0.02, help="the reference's timestep, s")
+    ap.add_argument("--settle-tol", type=float, default=1e-5, help="the reference settles below this, m/s")
     ap.add_argument("--json", help="write the results here as JSON")
     args = ap.parse_args()
+    if args.envs < 1 or args.steps < 1:
+        raise SystemExit("--envs and --steps must be positive")
+    named = {name: settles()[name] for name in args.settle}
+    if args.options:
+        named["custom"] = parse_options(args.options)
 
     import jax
+    import jax.numpy as jnp
 
     from mjx_dlo import scene, sim
 
-    settle = {k: v for k, v in (("xtol_path", args.xtol_path), ("chord", args.chord)) if v is not None}
     model = sim.load()
-    walk = commands(args.envs, args.steps)
-    starts, ends, wall = run_jax(model, walk, **settle)
+    walk = commands(args.envs, args.steps, args.seed)
     cmd = walk.reshape(-1, 3)
-    mj_feats, mj = run_mujoco(model, starts, cmd, args.mujoco_timestep, args.settle_tol)
-    feats = np.asarray(jax.vmap(lambda x: scene.feature_points(model, x))(ends.x))
-    dist = np.linalg.norm(feats - mj_feats, axis=-1).max(axis=-1)
-    it = np.asarray(ends.iterations)
-    res = {
-        "control_steps": len(cmd), "settle_options": settle, "mujoco_timestep": args.mujoco_timestep,
-        "settle_tol": args.settle_tol, "jax_ctrl_steps_per_s": len(cmd) / wall,
-        "jax_rejected": int(np.sum(ends.rejected)),
-        "newton_iterations": {"mean": float(it.mean()), "p90": float(np.percentile(it, 90)), "max": int(it.max())},
-        **mj,
-        "distance_to_mujoco": {"median_mm": float(np.median(dist) * 1e3), "over_1mm": int(np.sum(dist > 1e-3)),
-                               "over_1cm": int(np.sum(dist > 1e-2))},
-        "by_iterations": compare(it, dist),
-    }
+    starts, _, _ = run_jax(model, walk)
+    ref, ref_summary = run_mujoco(model, starts, cmd, args.mujoco_timestep, args.settle_tol)
+    feature_points = jax.jit(jax.vmap(lambda x: scene.feature_points(model, x)))
+    quat = jnp.broadcast_to(jnp.asarray(DOWN), (len(cmd), 4))
+    rows, groups, first = {}, {}, None
+    for name, opts in named.items():
+        move = jax.jit(lambda s, p, q, opts=opts: sim.move_tcp_batch(model, s, p, q, **opts))
+        ends = jax.block_until_ready(move(starts, jnp.asarray(cmd), quat))
+        ok = ~np.asarray(ends.rejected)
+        feats = np.asarray(feature_points(ends.x))
+        first = feats if first is None else first
+        r = distances(feats, ref)
+        it = np.asarray(ends.iterations)
+        groups[name] = compare(it, r.pop("_d"))
+        rows[f"JAX {name}"] = {"options": opts, "newton_iterations": float(it.mean()),
+                               "rejected": int(np.sum(~ok)),
+                               "max_residual_n": float(np.max(np.asarray(ends.residual)[ok])),
+                               "other_branch_than_first_setting": distances(feats, first)["other_branch"], **r}
+    for h in args.mujoco_timesteps:
+        feats, mj = run_mujoco(model, starts, cmd, h, 1e-4)
+        r = distances(feats, ref)
+        r.pop("_d")
+        rows[f"MuJoCo C h={h:g} s"] = {"mj_steps": mj["mujoco_mj_steps_mean"], "unsettled": mj["mujoco_unsettled"],
+                                       **r}
+    res = {"control_steps": len(cmd), "seed": args.seed, "reference": {
+        "timestep": args.mujoco_timestep, "settle_tol": args.settle_tol, **ref_summary},
+        "rows": rows, "jax_by_iterations": groups}
     print(json.dumps(res, indent=1))
+    print(f"\nAgainst MuJoCo C at h = {args.mujoco_timestep:g} s, settled below {args.settle_tol:g} m/s, from "
+          f"the same {len(cmd)} starts:\n")
+    print(table(res))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1)

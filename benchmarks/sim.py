@@ -9,9 +9,10 @@ each control step of a JAX walk from the same start: the median distance of the 
 other branch, over 1 cm apart, are counted). MuJoCo runs that setting again after the JAX rows, and the faster
 of its two runs sets the table's ratios. The machine's speed drifts by up to 2x within minutes, so the headline
 ratio (256 environments) is measured once more by ``benchmarks.ab``: both engines in one process, in alternating
-rounds of a few seconds, a ratio per round. Also reported: compile time, Newton iterations, peak memory (in a
-subprocess per batch size), and a profile of one Newton iteration (one chunk of bent bars on one core, as each
-host device runs it).
+rounds of a few seconds, a ratio per round. The packed rows on several devices, and the rounds, also run the
+JAX engine with ``sim.CONVERGED_PATH`` (its defaults before 2026-12-18; ``--no-converged`` skips them). Also
+reported: compile time, Newton iterations, peak memory (in a subprocess per batch size), and a profile of one
+Newton iteration (one chunk of bent bars on one core, as each host device runs it).
 
     python -m benchmarks.sim --devices 2          # the full table (about 15 minutes on 2 cores)
     python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
@@ -73,11 +74,15 @@ def env_mesh(devices: int):
     return mesh, lambda a: jax.device_put(jax.tree.map(jnp.asarray, a), shard)
 
 
-def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = 1) -> dict:
+def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = 1, settle: str = "default"
+              ) -> dict:
     import jax
     import jax.numpy as jnp
 
+    from benchmarks.branches import settles
     from mjx_dlo import sim
+
+    opts = settles()[settle]
 
     model = sim.load()
     cmd = commands(batch, steps + 1)
@@ -85,9 +90,10 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
     state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
     if chunk:
-        move = lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk, chord=chord, mesh=mesh)  # noqa: E731
+        move = lambda s, p, q: sim.move_tcp_batch(  # noqa: E731
+            model, s, p, q, chunk=chunk, chord=chord, mesh=mesh, **opts)
     else:
-        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
+        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q, **opts))
     move = jax.jit(move)
     t0 = time.perf_counter()
     state = move(state, put(cmd[0]), quat)
@@ -105,7 +111,8 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
     it = np.stack(iters)
     return {
         "engine": ("jax vmap" if not chunk else f"jax move_tcp_batch(chunk={chunk})")
-        + ("" if devices == 1 else f" x{devices} devices") + ("" if chord == 1 else f" chord={chord}"),
+        + ("" if devices == 1 else f" x{devices} devices") + ("" if chord == 1 else f" chord={chord}")
+        + ("" if settle == "default" else f", {settle}"),
         "batch": batch,
         "ctrl_steps_per_s": batch * steps / wall,
         "compile_s": compile_s,
@@ -246,6 +253,8 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=64, help="also run sim.move_tcp_batch with this chunk size")
     ap.add_argument("--chords", type=int, nargs="*", default=[],
                     help="also run move_tcp_batch with these chord values (Newton steps per factorisation - 1)")
+    ap.add_argument("--no-converged", dest="converged", action="store_false",
+                    help="skip the rows (and the alternating rounds) of the JAX engine with sim.CONVERGED_PATH")
     ap.add_argument("--ab-batch", type=int, default=256,
                     help="JAX environments of the alternating-rounds ratio (benchmarks.ab; 0 to skip)")
     ap.add_argument("--ab-rounds", type=int, default=7, help="rounds of the alternating-rounds ratio")
@@ -256,13 +265,13 @@ def main() -> None:
     if args.worker:  # a fresh process per measurement: clean peak-memory numbers
         kind, *rest = args.worker
         if kind == "jax":
-            out = bench_jax(*(int(r) for r in rest))
+            out = bench_jax(*(int(r) for r in rest[:5]), *rest[5:])
         elif kind == "ab":
             from benchmarks.ab import STEPS_PER_ROUND, interleaved
 
-            batch, rounds, devices, chunk, mujoco_envs, *hs = rest
+            batch, rounds, devices, chunk, mujoco_envs, settle, *hs = rest
             out = interleaved(int(batch), STEPS_PER_ROUND, int(devices), int(chunk), [float(h) for h in hs],
-                              int(rounds), int(mujoco_envs), os.cpu_count() or 1)
+                              int(rounds), int(mujoco_envs), os.cpu_count() or 1, tuple(settle.split(",")))
         else:
             if hasattr(os, "sched_setaffinity"):  # one core, before JAX starts its threads
                 os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -306,7 +315,10 @@ def main() -> None:
             configs.append((1, args.chunk, None))
             configs += [(1, args.chunk, None, c) for c in args.chords if c != 1]
         if args.devices > 1 and b % args.devices == 0:  # packed, each device settling its own share
-            configs.append((args.devices, args.chunk, {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)}))
+            env = {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)}
+            configs.append((args.devices, args.chunk, env))
+            if args.converged and b > 1:  # the same with sim.CONVERGED_PATH (the defaults before 2026-12-18)
+                configs.append((args.devices, args.chunk, env, 1, "converged"))
         reference = None  # the default (chord=1) run's final feature points, (b, 4, 3) m
         for devices, chunk, env, *chord in configs:
             row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk), *map(str, chord)], env)
@@ -343,7 +355,8 @@ def main() -> None:
         hs = sorted({best["timestep_s"], *(r["timestep_s"] for r in fit[:2])}, reverse=True)
         env = {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)} if args.devices > 1 else None
         ab = _subprocess(["ab", *map(str, [args.ab_batch, args.ab_rounds, args.devices, args.chunk or 64,
-                                           args.mujoco_envs, *hs])], env)
+                                           args.mujoco_envs, "default,converged" if args.converged else "default",
+                                           *hs])], env)
     prof_chunk = args.chunk or 64
     prof = _subprocess(["profile", str(prof_chunk)])["profile"]
     print("\n| MuJoCo C timestep | control steps/s | mj_step per control step | same starts: median / p90 distance "

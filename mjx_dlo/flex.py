@@ -516,8 +516,11 @@ def newton_step(
       x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.
       chord: extra steps with the same factorisation (static).
     Returns:
-      (x, step, failed): new positions (nvert, 3); the largest vertex displacement of the last step taken,
-      m (inf when the first step was not taken: then ``failed`` is True).
+      (x, step, force, failed): new positions (nvert, 3); the largest vertex displacement of the last step
+      taken, m, and the largest net force on a free vertex where that step started, N (both inf when the
+      first step was not taken: then ``failed`` is True). The net force after a step is below the force it
+      started from (it lowered the energy, and a Newton step near a minimum cuts the force by orders of
+      magnitude), so ``force`` bounds the residual the state is left with, without another force evaluation.
     """
     free, nf, nb = fm.free, fm.n_free_layers, fm.block
     x = x.at[fm.held].set(held)
@@ -545,15 +548,17 @@ def newton_step(
         failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
         dx = alphas[best] * dx
         step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
-        return jnp.where(failed, x, x.at[free].add(dx)), step, failed
+        force = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(f)))
+        return jnp.where(failed, x, x.at[free].add(dx)), step, force, failed
 
-    x, step, failed = one(x)
+    x, step, force, failed = one(x)
     for _ in range(chord):
-        x2, step2, failed2 = one(x)
+        x2, step2, force2, failed2 = one(x)
         keep = failed | failed2  # a rejected chord step leaves the first step's result
         x = jnp.where(keep, x, x2)
         step = jnp.where(keep, step, step2)
-    return x, step, failed
+        force = jnp.where(keep, force, force2)
+    return x, step, force, failed
 
 
 def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:
@@ -614,7 +619,7 @@ def solve_static(
 
     def body(carry):
         x, it, _, shift, failed_before = carry
-        x, step, failed = newton_step(fm, x, held, shift)
+        x, step, _, failed = newton_step(fm, x, held, shift)
         return x, it + 1, step, next_shift(shift, failed, failed_before), failed
 
     def not_done(carry):

@@ -29,6 +29,10 @@ from mjx_dlo.scene import SceneModel
 
 #: Armature given to the arm's joints so that the bar's reaction cannot move the (kinematic) arm, kg m^2.
 ARM_ARMATURE = 1e9
+#: Longest TCP move (m) of one mj_step while the arm follows a commanded path (turns: ``sim.MAX_SUBROT``).
+#: The JAX engine's path is finer (``sim.MAX_SUBSTEP``); fewer steps here make MuJoCo's control step no
+#: slower, and every comparison of the two engines (tests, ``benchmarks/``) was measured with this one.
+MAX_SUBSTEP = 0.015
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +111,7 @@ class MujocoBackend:
         timestep: float = 0.02,
         settle_tol: float = 1e-4,
         max_settle_steps: int = 5000,
-        max_substep: float = sim.MAX_SUBSTEP,
+        max_substep: float = MAX_SUBSTEP,
         max_subrot: float = sim.MAX_SUBROT,
         max_substeps: int = 64,
         iterations: int = 2000,

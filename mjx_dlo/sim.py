@@ -9,15 +9,17 @@
 A control step (the paper's "move, then settle until still") is quasi-static: the arm's IK solves for the
 commanded TCP pose (a command it cannot follow is rejected and reported, the state kept), the gripper moves
 along the straight joint-space path to it in sub-steps no longer than ``max_substep`` metres /
-``max_subrot`` radians at the TCP, and after each sub-step the bar is brought to static equilibrium by
-:func:`mjx_dlo.flex.solve_static`, warm-started from the previous one, so the bar follows the equilibrium
-branch the path leads it along (the side a compressed bar buckles to depends on the path).
+``max_subrot`` radians at the TCP, and after each sub-step the bar is moved toward static equilibrium by
+Newton iterations (:func:`mjx_dlo.flex.newton_step`), warm-started from the previous sub-step, so the bar
+follows the equilibrium branch the path leads it along (the side a compressed bar buckles to depends on the
+path). The last sub-step ends in equilibrium, converged to ``xtol`` and ``ftol``.
 """
 
 from __future__ import annotations
 
 import functools
 import warnings
+from types import MappingProxyType
 from typing import NamedTuple
 
 import jax
@@ -34,9 +36,18 @@ jax.config.update("jax_enable_x64", True)
 
 #: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
 REASONS = (*robot.REASONS, "no equilibrium")
-#: Longest TCP move (m) and turn (rad) between two equilibria along a commanded path (both backends).
-MAX_SUBSTEP = 0.015
+#: Longest TCP move (m) and turn (rad) between two sub-steps along a commanded path (the JAX engine's
+#: defaults; MuJoCo's C engine follows the path in steps of its own, ``mujoco_backend.MAX_SUBSTEP``).
+MAX_SUBSTEP = 0.0125
 MAX_SUBROT = 0.075
+#: The path options :func:`move_tcp` had before the sixteenth session (``sim.move_tcp(..., **sim.CONVERGED_PATH)``):
+#: every intermediate equilibrium converged to 1e-5 m, sub-steps of 1.5 cm, and the gripper's motion carried
+#: down the bar in full. The defaults now take one Newton iteration per intermediate sub-step instead, on a
+#: finer path: the same final equilibria (same ``xtol``), with about 1.5x fewer Newton iterations, and the bar
+#: buckles to the other side than MuJoCo C's converged dynamics as often as before (``python -m
+#: benchmarks.branches``: 42 against 41 of 1,536 control steps; ``benchmarks/RESULTS.md``, sixteenth session).
+#: The trained agents of ``docs/RESULTS.md`` were made with these options.
+CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0})
 
 
 @struct.dataclass
@@ -128,9 +139,11 @@ def move_tcp(
     max_subrot: float = MAX_SUBROT,
     max_substeps: int = 64,
     xtol: float = 1e-8,
-    xtol_path: float = 1e-5,
+    ftol: float = 1e-6,
+    xtol_path: float = 1.0,
     max_iter: int = 40,
     chord: int = 1,
+    carry: float = 0.75,
 ) -> SimState:
     """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
 
@@ -138,23 +151,30 @@ def move_tcp(
     input), or one after which no equilibrium is found, leaves the state as it was with ``rejected`` set and
     ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
 
-    The equilibria along the path are found by one flat loop of Newton iterations
-    (:func:`mjx_dlo.flex.newton_step`), so that under ``vmap`` the batch costs as many iterations as its
-    slowest member: an intermediate equilibrium is accepted at ``xtol_path`` and the next one is
-    predicted by extrapolating the last two (the first by carrying the gripper's motion down the bar with
-    a weight growing from 0 at the clamp to 1 at the top); the final one is converged to ``xtol``.
+    The path is followed by one flat loop of Newton iterations (:func:`mjx_dlo.flex.newton_step`), so that
+    under ``vmap`` the batch costs as many iterations as its slowest member. A sub-step ends when a Newton
+    step is shorter than ``xtol_path`` (by default 1 m, so after one successful iteration: a
+    predictor-corrector path), and the state at the next is predicted by extrapolating the last two (the
+    first by carrying the gripper's motion down the bar with a weight growing linearly from 0 at the clamp
+    to ``carry`` at the top). The final equilibrium is converged to ``xtol`` and ``ftol``. :data:`CONVERGED_PATH`
+    converges every intermediate equilibrium instead (the earlier defaults: the same final accuracy, more
+    iterations).
 
     Args:
       max_substep, max_subrot: longest TCP move (m) / turn (rad) between two equilibria along the path.
       max_substeps: cap on the number of sub-steps (longer paths take longer sub-steps).
-      xtol, xtol_path: Newton tolerances (largest vertex step, m) for the final and intermediate equilibria.
+      xtol, xtol_path: Newton tolerances (largest vertex step, m) for the final and intermediate sub-steps.
+      ftol: the final equilibrium's tolerance on the net force (largest on a free vertex, N) where its last
+        Newton step started.
       max_iter: Newton iteration budget per sub-step.
       chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
+      carry: share of the gripper's first sub-step carried to the bar's top layers by the predictor (the
+        top layer itself always goes with the gripper).
     """
-    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, xtol_path, max_iter, chord)
+    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry)
     path = _plan(model, state, pos, quat, opts)
     body = _newton_body(model, path, opts)
-    c = jax.lax.while_loop(lambda c: _active(path, c), body, _start(model, state, path))
+    c = jax.lax.while_loop(lambda c: _active(path, c), body, _start(model, state, path, opts.carry))
     return _finish(model, state, path, c)
 
 
@@ -165,9 +185,11 @@ class _Settle(NamedTuple):
     max_subrot: float
     max_substeps: int
     xtol: float
+    ftol: float
     xtol_path: float
     max_iter: int
     chord: int
+    carry: float
 
 
 @struct.dataclass
@@ -198,11 +220,12 @@ def _pose_at(model, path: _Path, k):
 _Carry = tuple
 
 
-def _start(model: SceneModel, state: SimState, path: _Path) -> _Carry:
+def _start(model: SceneModel, state: SimState, path: _Path, carry: float) -> _Carry:
     """The loop's first carry: the bar carried along with the gripper's first sub-step, weighted from 0 at
-    the clamp to 1 at the top (a predictor for the first equilibrium)."""
+    the clamp to ``carry`` at the top (a predictor for the first equilibrium; the held layer is set to the
+    gripper's pose by the Newton iteration itself)."""
     fm = model.flex
-    weight = jnp.repeat(jnp.linspace(0.0, 1.0, fm.n_layers), fm.n_per)[:, None]
+    weight = jnp.repeat(jnp.linspace(0.0, carry, fm.n_layers), fm.n_per)[:, None]
     a, b = _pose_at(model, path, 0), _pose_at(model, path, 1)
     moved = b[0] + (state.x - a[0]) @ (b[1] @ a[1].T).T
     x_start = state.x + weight * (moved - state.x)
@@ -221,9 +244,13 @@ def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
     def body(c: _Carry) -> _Carry:
         k, x, x_prev, it, shift, failed_before = c
         p, r = _pose_at(model, path, k)
-        x_new, step, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift, opts.chord)
-        conv = step <= jnp.where(k == path.n, opts.xtol, opts.xtol_path)
-        advance = conv & (k < path.n)
+        x_new, step, force, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift,
+                                                      opts.chord)
+        final = k == path.n
+        # The final equilibrium also needs a small net force where the last step started (the force after
+        # it is smaller still): in the bar's stiff directions a step under xtol can leave a force of 1e-6 N.
+        conv = jnp.where(final, (step <= opts.xtol) & (force <= opts.ftol), step <= opts.xtol_path)
+        advance = conv & ~final
         x_next = jnp.where(advance, 2.0 * x_new - x_prev, x_new)
         return (
             jnp.where(conv, k + 1, k),
@@ -275,9 +302,11 @@ def move_tcp_batch(
     max_subrot: float = MAX_SUBROT,
     max_substeps: int = 64,
     xtol: float = 1e-8,
-    xtol_path: float = 1e-5,
+    ftol: float = 1e-6,
+    xtol_path: float = 1.0,
     max_iter: int = 40,
     chord: int = 1,
+    carry: float = 0.75,
     mesh: Mesh | None = None,
     max_batch: int | None = None,
 ) -> SimState:
@@ -307,7 +336,7 @@ def move_tcp_batch(
     (each slice packed as above; the result is the same). Default: :data:`MAX_MESH_BATCH` when ``mesh`` spans
     several host devices, where larger shares have hung XLA's CPU runtime; otherwise the whole batch at once.
     """
-    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, xtol_path, max_iter, chord)
+    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry)
     if mesh is not None and mesh.size > 1:
         spec = PartitionSpec(mesh.axis_names[0])
         cap = max_batch if max_batch is not None else (MAX_MESH_BATCH if _host_devices(mesh) else None)
@@ -340,7 +369,7 @@ def _packed(model: SceneModel, opts: _Settle, chunk: int, inner: int, states: Si
     """The body of :func:`move_tcp_batch` on one device."""
     n_env = states.x.shape[0]
     path = jax.vmap(lambda s, p, q: _plan(model, s, p, q, opts))(states, pos, quat)
-    carry = jax.vmap(lambda s, pa: _start(model, s, pa))(states, path)
+    carry = jax.vmap(lambda s, pa: _start(model, s, pa, opts.carry))(states, path)
     sizes = chunk_sizes(chunk, n_env)
 
     def masked(pa, c):
@@ -434,6 +463,7 @@ def MujocoBackend(model: SceneModel, **kwargs):  # noqa: N802 (a class in the pu
 
 __all__ = [
     "REASONS",
+    "CONVERGED_PATH",
     "SimState",
     "load",
     "init",

@@ -88,39 +88,50 @@ def command_paths(model, pos, ab):
     return cmd_pos, cmd_quat, counts
 
 
+#: The option sets of sim.move_tcp that the statics are checked with: the defaults and sim.CONVERGED_PATH.
+SETTLES = {"default": {}, "converged": dict(sim.CONVERGED_PATH)}
+
+
 @pytest.fixture(scope="module")
 def statics(model, move_batch):
-    """N_POSES random poses reached by a few control steps, in JAX (batched) and in MuJoCo (strict settle)."""
+    """N_POSES random poses reached by a few control steps, in JAX (batched; with the default options and with
+    sim.CONVERGED_PATH) and in MuJoCo (strict settle)."""
     rng = np.random.default_rng(2024)
     pos, ab = sample_poses(model, rng, N_POSES)
     cmd_pos, cmd_quat, counts = command_paths(model, pos, ab)
 
-    states = batch(sim.init(model), N_POSES)
+    moves = {"default": move_batch,
+             "converged": jax.jit(jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q, **SETTLES["converged"])))}
+    states = {name: batch(sim.init(model), N_POSES) for name in moves}
     ref = sim.MujocoBackend(model, settle_tol=MJ_SETTLE_TOL)
     mj = [ref.init() for _ in range(N_POSES)]
-    jax_rejected, mj_log = [], []
+    jax_rejected, mj_log = {name: [] for name in moves}, []
+    iterations = dict.fromkeys(moves, 0)  # Newton iterations over all control steps
     for k in range(cmd_pos.shape[1]):
         active = counts > k
-        new = move_batch(states, jnp.asarray(cmd_pos[:, k]), jnp.asarray(cmd_quat[:, k]))
-        for i in np.flatnonzero(active & np.asarray(new.rejected)):
-            jax_rejected.append((int(i), k, sim.REASONS[int(new.reason[i])]))
-        states = select(jnp.asarray(active), new, states)
+        for name, move in moves.items():
+            new = move(states[name], jnp.asarray(cmd_pos[:, k]), jnp.asarray(cmd_quat[:, k]))
+            for i in np.flatnonzero(active & np.asarray(new.rejected)):
+                jax_rejected[name].append((int(i), k, sim.REASONS[int(new.reason[i])]))
+            states[name] = select(jnp.asarray(active), new, states[name])
+            iterations[name] += int(np.sum(np.asarray(new.iterations)[active]))
         idx = np.flatnonzero(active)
         out = ref.move_tcp_batch([mj[i] for i in idx], cmd_pos[idx, k], cmd_quat[idx, k])
         for i, st in zip(idx, out, strict=True):
             mj[i] = st
             mj_log.append((int(i), k, st.rejected, st.settled, st.warnings, st.steps))
     return {"states": states, "mj": mj, "ref": ref, "pos": pos, "ab": ab, "counts": counts,
-            "jax_rejected": jax_rejected, "mj_log": mj_log}
+            "jax_rejected": jax_rejected, "mj_log": mj_log, "iterations": iterations}
 
 
-def test_statics_match_mujoco(model, statics):
+@pytest.mark.parametrize("settle", SETTLES)
+def test_statics_match_mujoco(model, statics, settle):
     """Issue requirement: feature points of JAX and MuJoCo within 1 mm at >= 20 random reachable poses."""
     assert statics["counts"].max() >= 5  # paths of several control steps
-    assert statics["jax_rejected"] == []
+    assert statics["jax_rejected"][settle] == []
     bad = [e for e in statics["mj_log"] if e[2] or not e[3] or e[4]]
     assert bad == [], f"MuJoCo (env, command, rejected, settled, warnings, steps): {bad}"
-    states, ref = statics["states"], statics["ref"]
+    states, ref = statics["states"][settle], statics["ref"]
     assert not np.any(np.asarray(states.rejected)) and not np.any(np.asarray(states.diverged))
     feats = np.asarray(jax.vmap(lambda x: scene.feature_points(model, x))(states.x))
     diffs = []
@@ -135,13 +146,21 @@ def test_statics_match_mujoco(model, statics):
     assert diffs.max() <= FEATURE_TOL, f"feature distance JAX vs MuJoCo per pose (m): {np.round(diffs, 7)}"
 
 
-def test_jax_equilibria_in_mujoco_forces(model, statics):
+def test_default_path_takes_fewer_iterations(statics):
+    """The default path (one Newton iteration per intermediate sub-step) reaches the same equilibria as
+    sim.CONVERGED_PATH (above) in fewer Newton iterations."""
+    it = statics["iterations"]
+    assert it["default"] < 0.8 * it["converged"], it
+
+
+@pytest.mark.parametrize("settle", SETTLES)
+def test_jax_equilibria_in_mujoco_forces(model, statics, settle):
     """The JAX settled states, set into MuJoCo at zero velocity: net force on every free vertex < 1e-6 N."""
     m = model.mj_model
     d = mujoco.MjData(m)
     dofs = mujoco_backend.vertex_dofs(model)
     free = dofs[dofs[:, 0] >= 0].reshape(-1)
-    states = statics["states"]
+    states = statics["states"][settle]
     rng = np.random.default_rng(11)
     net_max = np.zeros(N_POSES)
     for i in range(N_POSES):
