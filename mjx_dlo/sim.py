@@ -40,13 +40,14 @@ REASONS = (*robot.REASONS, "no equilibrium")
 #: defaults; MuJoCo's C engine follows the path in steps of its own, ``mujoco_backend.MAX_SUBSTEP``).
 MAX_SUBSTEP = 0.0125
 MAX_SUBROT = 0.075
-#: The path options :func:`move_tcp` had before the sixteenth session (``sim.move_tcp(..., **sim.CONVERGED_PATH)``):
+#: The path options of :func:`move_tcp` before 2026-12-18 (``sim.move_tcp(..., **sim.CONVERGED_PATH)``):
 #: every intermediate equilibrium converged to 1e-5 m, sub-steps of 1.5 cm, and the gripper's motion carried
-#: down the bar in full. The defaults now take one Newton iteration per intermediate sub-step instead, on a
-#: finer path: the same final equilibria (same ``xtol``), with about 1.5x fewer Newton iterations, and the bar
-#: buckles to the other side than MuJoCo C's converged dynamics as often as before (``python -m
-#: benchmarks.branches``: 42 against 41 of 1,536 control steps; ``benchmarks/RESULTS.md``, sixteenth session).
-#: The trained agents of ``docs/RESULTS.md`` were made with these options.
+#: down the bar in full. The defaults take one Newton iteration per intermediate sub-step instead, on a finer
+#: path. Both end in equilibrium to the same tolerances. From the same 1,536 starts (``python -m
+#: benchmarks.branches``, seeds 0 and 1), the defaults took 5.8 Newton iterations per control step against
+#: 8.5, and ended on the other branch than MuJoCo C's converged dynamics in 42 control steps against 41
+#: (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare against: 144). The trained agents of
+#: ``docs/RESULTS.md`` were made with these options (add ``ftol=float("inf")`` for that control step exactly).
 CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0})
 
 
