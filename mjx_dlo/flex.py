@@ -518,9 +518,9 @@ def newton_step(
     Returns:
       (x, step, force, failed): new positions (nvert, 3); the largest vertex displacement of the last step
       taken, m, and the largest net force on a free vertex where that step started, N (both inf when the
-      first step was not taken: then ``failed`` is True). The net force after a step is below the force it
-      started from (it lowered the energy, and a Newton step near a minimum cuts the force by orders of
-      magnitude), so ``force`` bounds the residual the state is left with, without another force evaluation.
+      first step was not taken: then ``failed`` is True). Near a minimum a Newton step cuts the net force by
+      orders of magnitude, so ``force`` bounds, in practice, the net force the step leaves, at no extra
+      force evaluation (:func:`mjx_dlo.sim.move_tcp`'s ``ftol``).
     """
     free, nf, nb = fm.free, fm.n_free_layers, fm.block
     x = x.at[fm.held].set(held)
