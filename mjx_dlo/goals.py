@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import inspect
 import json
 import os
 import time
@@ -137,10 +139,23 @@ def cache_dir() -> Path:
     return Path(os.environ.get("MJX_DLO_CACHE", Path.home() / ".cache" / "mjx_dlo"))
 
 
+def control_step_tag() -> str:
+    """8 hex digits naming the control step that makes the goals: the default options of
+    :func:`mjx_dlo.sim.move_tcp_batch` that change its result. Part of a cached set's file name, so that a set
+    made by another version of the control step (its path options changed on 2026-12-18) is not reused."""
+    skip = {"chunk", "inner", "mesh", "max_batch"}  # how the batch is run, not what it computes
+    opts = {k: p.default for k, p in inspect.signature(sim.move_tcp_batch).parameters.items()
+            if p.kind == p.KEYWORD_ONLY and k not in skip}
+    return hashlib.sha1(json.dumps(opts, sort_keys=True).encode()).hexdigest()[:8]
+
+
 def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str,
              folder: str | Path | None = None) -> Path:
+    """The file of a generated goal set: named by the scene, the procedure, the size, the seed, the control
+    step (:func:`control_step_tag`) and the file format."""
     folder = Path(folder) if folder is not None else cache_dir() / "goals"
-    return folder / f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}-v{FORMAT_VERSION}.npz"
+    return folder / (f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}-c{control_step_tag()}"
+                     f"-v{FORMAT_VERSION}.npz")
 
 
 # --------------------------------------------------------------------------- generation

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -206,6 +209,25 @@ def test_bad_input(model, seen, envs, tmp_path):
         goals.load(bad, model)
     with pytest.raises(ValueError, match=r"\(N, 4, 3\)"):
         goals.goal_set(np.zeros((3, 4)))
+
+
+def test_goal_cache_names_the_control_step(model, monkeypatch, tmp_path):
+    """A cached goal set is named by the control step's result-changing defaults: a set made by another
+    version of the control step is not reused, while how the batch is run (chunk, devices) does not count."""
+    path = goals.set_path("seen", model, 0, 7, "paths", tmp_path)
+    real = sim.move_tcp_batch
+
+    def with_defaults(**defaults):  # sim.move_tcp_batch with other defaults, as a later version might have
+        sig = inspect.signature(real)
+        fn = functools.partial(real)
+        fn.__signature__ = sig.replace(parameters=[p.replace(default=defaults.get(p.name, p.default))
+                                                   for p in sig.parameters.values()])
+        return fn
+
+    monkeypatch.setattr(sim, "move_tcp_batch", with_defaults(chunk=16, inner=2))
+    assert goals.set_path("seen", model, 0, 7, "paths", tmp_path) == path
+    monkeypatch.setattr(sim, "move_tcp_batch", with_defaults(xtol_path=1e-5))
+    assert goals.set_path("seen", model, 0, 7, "paths", tmp_path) != path
 
 
 def test_user_goals(model):
