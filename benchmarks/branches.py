@@ -128,14 +128,19 @@ def parse_options(items: list[str]) -> dict:
     return out
 
 
-def distances(feats: np.ndarray, ref: np.ndarray) -> dict:
-    """Largest feature-point distance per control step to the reference (both (n, 4, 3) m), summarised."""
-    d = np.linalg.norm(feats - ref, axis=-1).max(axis=-1)
+def distance(feats: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Largest feature-point distance per control step, (n,) m, between two (n, 4, 3) arrays of feature points."""
+    return np.linalg.norm(feats - ref, axis=-1).max(axis=-1)
+
+
+def summarise(d: np.ndarray) -> dict:
+    """Per-control-step distances d (n,) m to the reference, summarised: within 1 mm is the same equilibrium,
+    over 1 cm the other branch (the bar buckled the other way)."""
     same = d <= 1e-2
     return {"median_mm": float(np.median(d) * 1e3),
             "p90_same_branch_mm": float(np.percentile(d[same], 90) * 1e3) if same.any() else float("nan"),
             "over_1mm_same_branch": int(np.sum((d > 1e-3) & same)), "other_branch": int(np.sum(~same)),
-            "control_steps": len(d), "_d": d}
+            "control_steps": len(d)}
 
 
 def table(res: dict) -> str:
@@ -191,19 +196,18 @@ def main() -> None:
         ok = ~np.asarray(ends.rejected)
         feats = np.asarray(feature_points(ends.x))
         first = feats if first is None else first
-        r = distances(feats, ref)
+        d = distance(feats, ref)
         it = np.asarray(ends.iterations)
-        groups[name] = compare(it, r.pop("_d"))
+        groups[name] = compare(it, d)
         rows[f"JAX {name}"] = {"options": opts, "newton_iterations": float(it.mean()),
                                "rejected": int(np.sum(~ok)),
                                "max_residual_n": float(np.max(np.asarray(ends.residual)[ok])),
-                               "other_branch_than_first_setting": distances(feats, first)["other_branch"], **r}
+                               "other_branch_than_first_setting": summarise(distance(feats, first))["other_branch"],
+                               **summarise(d)}
     for h in args.mujoco_timesteps:
         feats, mj = run_mujoco(model, starts, cmd, h, 1e-4)
-        r = distances(feats, ref)
-        r.pop("_d")
         rows[f"MuJoCo C h={h:g} s"] = {"mj_steps": mj["mujoco_mj_steps_mean"], "unsettled": mj["mujoco_unsettled"],
-                                       **r}
+                                       **summarise(distance(feats, ref))}
     res = {"control_steps": len(cmd), "seed": args.seed, "reference": {
         "timestep": args.mujoco_timestep, "settle_tol": args.settle_tol, **ref_summary},
         "rows": rows, "jax_by_iterations": groups}

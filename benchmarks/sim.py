@@ -162,7 +162,7 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
     run the same control step from the same start: the JAX engine runs the random walk (``check_envs``
     environments, ``steps + 1`` control steps) and records the state before each; MuJoCo C reruns each of
     those control steps from that state, at rest (``benchmarks.branches``). Returns {timestep: (n,) largest
-    feature-point distance per control step, mm}.
+    feature-point distance per control step, m}.
 
     Comparing the ends of two separate walks instead lets differences of one step carry into the next and,
     with few environments, hides them in the median: a 50 s timestep passed that way (16 walks, median
@@ -170,7 +170,7 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
     (``benchmarks/RESULTS.md``, eleventh session)."""
     import jax
 
-    from benchmarks.branches import run_jax, run_mujoco
+    from benchmarks.branches import distance, run_jax, run_mujoco
     from mjx_dlo import scene, sim
 
     model = sim.load()
@@ -180,7 +180,7 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
     out = {}
     for h in timesteps:
         mj_feats, _ = run_mujoco(model, starts, walk.reshape(-1, 3), h)
-        out[h] = np.linalg.norm(feats - mj_feats, axis=-1).max(axis=-1) * 1e3
+        out[h] = distance(feats, mj_feats)
     return out
 
 
@@ -286,16 +286,17 @@ def main() -> None:
 
     # MuJoCo C: the fastest timestep that settles to the JAX equilibrium, judged control step by control step
     # from the same starts (the rule below); its speed from its own walk.
+    from benchmarks.branches import summarise
+
     dist = same_start_distances(args.check_envs, args.steps, args.timesteps)
     best, sweep = None, []
     for h in args.timesteps:
         row = bench_mujoco(args.mujoco_envs, args.steps, h, threads)
-        d = dist[h]
-        same = d[d <= 10.0]  # on the same branch (the other: buckled the other way, over 1 cm apart)
-        row["same_start"] = {"control_steps": len(d), "median_mm": float(np.median(d)),
-                             "p90_mm": float(np.percentile(same, 90)) if len(same) else float("nan"),
-                             "same_branch": len(same), "over_1mm": int(np.sum(same > 1.0)),
-                             "other_branch": int(np.sum(d > 10.0))}
+        sm = summarise(dist[h])
+        row["same_start"] = {"control_steps": sm["control_steps"], "median_mm": sm["median_mm"],
+                             "p90_mm": sm["p90_same_branch_mm"], "over_1mm": sm["over_1mm_same_branch"],
+                             "same_branch": sm["control_steps"] - sm["other_branch"],
+                             "other_branch": sm["other_branch"]}
         print(json.dumps(row), flush=True)
         sweep.append(row)
         # The same settled shape: a median within 0.1 mm, and 90% of the control steps that stay on the same
