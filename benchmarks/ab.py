@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from benchmarks.branches import SETTLES
 from benchmarks.sim import DOWN, commands, env_mesh, host_devices_flag, xla_flags_with_host_devices
 
 #: Control steps per engine and round (a few seconds each on 2 cores).
@@ -151,7 +152,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--steps", type=int, default=STEPS_PER_ROUND, help="control steps per engine and round")
     ap.add_argument("--mujoco-envs", type=int, default=16)
-    ap.add_argument("--settle", nargs="+", default=["default"], choices=["default", "converged"],
+    ap.add_argument("--settle", nargs="+", default=["default"], choices=SETTLES,
                     help="named option sets of the JAX engine (benchmarks.branches.settles), each with its ratio")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()

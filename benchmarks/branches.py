@@ -12,7 +12,8 @@ the reference, MuJoCo C's converged dynamics (h = 20 ms, settled below 1e-5 m/s)
    at rest, on all cores): the reference, and each candidate timestep (settled below 1e-4 m/s, as the speed
    benchmarks run it);
 3. the JAX engine runs them again with each named set of options (``default``; ``converged``:
-   :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged, the defaults before 2026-12-18);
+   :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged, the defaults before 2026-12-18;
+   ``2026-12-18``, the defaults of that day);
 4. per control step and setting, the largest feature-point distance to the reference: within 1 mm is the
    same equilibrium, more than 1 cm apart the other branch.
 
@@ -99,12 +100,19 @@ def compare(iterations: np.ndarray, dist: np.ndarray) -> dict:
     return out
 
 
+#: The names of :func:`settles` (listed here so that argument parsers need not import JAX).
+SETTLES = ("default", "converged", "2026-12-18")
+
+
 def settles() -> dict[str, dict]:
-    """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults, and
-    :data:`sim.CONVERGED_PATH`."""
+    """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults; ``converged``,
+    :data:`sim.CONVERGED_PATH` (the defaults before 2026-12-18); ``2026-12-18``, the defaults of that day (one
+    factorisation per intermediate sub-step of 1.25 cm, its two steps at the same pose)."""
     from mjx_dlo import sim
 
-    return {"default": {}, "converged": dict(sim.CONVERGED_PATH)}
+    out = {"default": {}, "converged": dict(sim.CONVERGED_PATH),
+           "2026-12-18": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
+    return out
 
 
 def parse_options(items: list[str]) -> dict:
@@ -116,11 +124,17 @@ def parse_options(items: list[str]) -> dict:
     known = [k for k, p in inspect.signature(sim.move_tcp_batch).parameters.items() if p.kind == p.KEYWORD_ONLY
              and k not in ("mesh", "max_batch")]
     ints = {"chord", "max_iter", "max_substeps", "chunk", "inner"}
+    bools = {"chord_path": {"1": True, "true": True, "0": False, "false": False}}
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or key not in known:
             raise SystemExit(f"--options takes KEY=VALUE with KEY one of {known}, got {item!r}")
+        if key in bools:
+            if value.lower() not in bools[key]:
+                raise SystemExit(f"--options {key}: takes true or false, got {value!r}")
+            out[key] = bools[key][value.lower()]
+            continue
         try:
             out[key] = int(value) if key in ints else float(value)
         except ValueError:
@@ -161,7 +175,7 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=128, help="JAX environments (control steps per walk step)")
     ap.add_argument("--steps", type=int, default=6, help="control steps of the random walk")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random walk (benchmarks.sim.commands)")
-    ap.add_argument("--settle", nargs="+", default=["default", "converged"], choices=["default", "converged"],
+    ap.add_argument("--settle", nargs="+", default=["default", "converged"], choices=SETTLES,
                     help="named sim.move_tcp_batch options to rerun each control step with")
     ap.add_argument("--options", nargs="*", default=[], metavar="KEY=VALUE",
                     help="also rerun with these sim.move_tcp_batch options (a row named 'custom')")

@@ -74,15 +74,18 @@ def env_mesh(devices: int):
     return mesh, lambda a: jax.device_put(jax.tree.map(jnp.asarray, a), shard)
 
 
-def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = 1, settle: str = "default"
+def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = -1, settle: str = "default"
               ) -> dict:
+    """One JAX row of the table: ``steps`` timed control steps of ``batch`` environments (``chunk`` 0: plain
+    ``vmap``; else ``move_tcp_batch`` over ``devices`` host devices) with the named option set ``settle``
+    (``benchmarks.branches.settles``) and, when ``chord`` >= 0, that ``chord``."""
     import jax
     import jax.numpy as jnp
 
     from benchmarks.branches import settles
     from mjx_dlo import sim
 
-    opts = settles()[settle]
+    opts = settles()[settle] | ({} if chord < 0 else {"chord": chord})
 
     model = sim.load()
     cmd = commands(batch, steps + 1)
@@ -91,7 +94,7 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
     state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
     if chunk:
         move = lambda s, p, q: sim.move_tcp_batch(  # noqa: E731
-            model, s, p, q, chunk=chunk, chord=chord, mesh=mesh, **opts)
+            model, s, p, q, chunk=chunk, mesh=mesh, **opts)
     else:
         move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q, **opts))
     move = jax.jit(move)
@@ -111,7 +114,7 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
     it = np.stack(iters)
     return {
         "engine": ("jax vmap" if not chunk else f"jax move_tcp_batch(chunk={chunk})")
-        + ("" if devices == 1 else f" x{devices} devices") + ("" if chord == 1 else f" chord={chord}")
+        + ("" if devices == 1 else f" x{devices} devices") + ("" if chord < 0 else f" chord={chord}")
         + ("" if settle == "default" else f", {settle}"),
         "batch": batch,
         "ctrl_steps_per_s": batch * steps / wall,
@@ -314,13 +317,13 @@ def main() -> None:
         configs = [(1, 0, None)]
         if args.chunk and b > args.chunk:
             configs.append((1, args.chunk, None))
-            configs += [(1, args.chunk, None, c) for c in args.chords if c != 1]
+            configs += [(1, args.chunk, None, c) for c in args.chords]
         if args.devices > 1 and b % args.devices == 0:  # packed, each device settling its own share
             env = {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)}
             configs.append((args.devices, args.chunk, env))
             if args.converged and b > 1:  # the same with sim.CONVERGED_PATH (the defaults before 2026-12-18)
-                configs.append((args.devices, args.chunk, env, 1, "converged"))
-        reference = None  # the default (chord=1) run's final feature points, (b, 4, 3) m
+                configs.append((args.devices, args.chunk, env, -1, "converged"))
+        reference = None  # the default run's final feature points, (b, 4, 3) m
         for devices, chunk, env, *chord in configs:
             row = _subprocess(["jax", str(b), str(args.steps), str(devices), str(chunk), *map(str, chord)], env)
             feats = np.asarray(row.pop("features"))

@@ -497,7 +497,7 @@ _ALPHAS = np.array([1.0, 3.0, 9.0])
 
 def newton_step(
     fm: FlexModel, x: jax.Array, held: jax.Array, shift: jax.Array, chord: int = 1
-) -> tuple[jax.Array, jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """One (Levenberg-Marquardt damped) Newton iteration toward static equilibrium.
 
     Factorises H + shift I, with H the exact Hessian of :func:`energy` (block-tridiagonal Cholesky), and
@@ -505,7 +505,8 @@ def newton_step(
     positions, caps the step at :data:`MAX_STEP`, and takes it (with a shift: or 3 or 9 times it, whichever
     is lowest) if it lowers the energy (Armijo), else stays put. Assembling and factorising H costs about
     three times a step, and a step with a slightly old factor does nearly as well as a fresh one, so the
-    chord steps make an iteration cheaper per unit of progress.
+    chord steps make an iteration cheaper per unit of progress. (:func:`newton_factor` and
+    :func:`newton_move` are its two parts.)
 
     With ``shift = 0`` this is Newton's method (quadratic convergence). Past a buckling point the exact
     Hessian is indefinite and its factorisation fails; after a failed or rejected first step the caller
@@ -522,43 +523,58 @@ def newton_step(
       orders of magnitude, so ``force`` bounds, in practice, the net force the step leaves, at no extra
       force evaluation (:func:`mjx_dlo.sim.move_tcp`'s ``ftol``).
     """
-    free, nf, nb = fm.free, fm.n_free_layers, fm.block
     x = x.at[fm.held].set(held)
-    diag, upper = hessian_blocks(fm, x, 1.0)
-    factor = block_cholesky(diag + shift * jnp.eye(nb), upper)
-
-    def one(x):
-        g = _pair_edge_vectors(fm, x)
-        t = _pair_tension(fm, _pair_strain(fm, g))
-        f = (_pair_forces(fm, t, g) + gravity_force(fm))[free]
-        dx = block_solve(factor, f.reshape(nf, nb)).reshape(-1, 3)
-        dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-        slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
-        dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
-        e0, coef = _line_energy(fm, x, g, t, jnp.zeros_like(x).at[free].set(dx))
-        # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
-        # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
-        # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
-        # round-off, and picking a longer one would undo the convergence.
-        alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-        alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
-        drop = alphas * (coef[0] + alphas * (coef[1] + alphas * (coef[2] + alphas * coef[3])))
-        ok = drop <= -1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
-        best = jnp.argmin(jnp.where(ok, drop, jnp.inf))
-        failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
-        dx = alphas[best] * dx
-        step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
-        force = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(f)))
-        return jnp.where(failed, x, x.at[free].add(dx)), step, force, failed
-
-    x, step, force, failed = one(x)
+    factor = newton_factor(fm, x, shift)
+    x, step, force, failed = newton_move(fm, factor, x, shift)
     for _ in range(chord):
-        x2, step2, force2, failed2 = one(x)
+        x2, step2, force2, failed2 = newton_move(fm, factor, x, shift)
         keep = failed | failed2  # a rejected chord step leaves the first step's result
         x = jnp.where(keep, x, x2)
         step = jnp.where(keep, step, step2)
         force = jnp.where(keep, force, force2)
     return x, step, force, failed
+
+
+def newton_factor(fm: FlexModel, x: jax.Array, shift: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The factor of H + shift I at ``x`` (nvert, 3) m (held layer in place) for :func:`newton_move`:
+    :func:`block_cholesky` of the exact Hessian's blocks (NaN where not positive definite)."""
+    diag, upper = hessian_blocks(fm, x, 1.0)
+    return block_cholesky(diag + shift * jnp.eye(fm.block), upper)
+
+
+def newton_move(
+    fm: FlexModel, factor: tuple[jax.Array, jax.Array], x: jax.Array, shift: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """One step of :func:`newton_step` with a given ``factor`` (:func:`newton_factor`, of this ``x`` or of a
+    nearby one) from ``x`` (nvert, 3) m, the held layer in place.
+
+    Returns (x, step, force, failed) as :func:`newton_step` for this one step: the positions after it (``x``
+    itself when it is not taken), its largest vertex displacement (m), the largest net force on a free vertex
+    at ``x`` (N) (both inf when the step is not taken), and whether it was not taken (a failed factor, not a
+    descent direction, or no energy decrease)."""
+    free, nf, nb = fm.free, fm.n_free_layers, fm.block
+    g = _pair_edge_vectors(fm, x)
+    t = _pair_tension(fm, _pair_strain(fm, g))
+    f = (_pair_forces(fm, t, g) + gravity_force(fm))[free]
+    dx = block_solve(factor, f.reshape(nf, nb)).reshape(-1, 3)
+    dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+    slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
+    dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
+    e0, coef = _line_energy(fm, x, g, t, jnp.zeros_like(x).at[free].set(dx))
+    # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
+    # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
+    # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
+    # round-off, and picking a longer one would undo the convergence.
+    alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+    alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
+    drop = alphas * (coef[0] + alphas * (coef[1] + alphas * (coef[2] + alphas * coef[3])))
+    ok = drop <= -1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
+    best = jnp.argmin(jnp.where(ok, drop, jnp.inf))
+    failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
+    dx = alphas[best] * dx
+    step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
+    force = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(f)))
+    return jnp.where(failed, x, x.at[free].add(dx)), step, force, failed
 
 
 def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:

@@ -38,17 +38,20 @@ jax.config.update("jax_enable_x64", True)
 REASONS = (*robot.REASONS, "no equilibrium")
 #: Longest TCP move (m) and turn (rad) between two sub-steps along a commanded path (the JAX engine's
 #: defaults; MuJoCo's C engine follows the path in steps of its own, ``mujoco_backend.MAX_SUBSTEP``).
-MAX_SUBSTEP = 0.0125
+MAX_SUBSTEP = 0.01
 MAX_SUBROT = 0.075
 #: The path options of :func:`move_tcp` before 2026-12-18 (``sim.move_tcp(..., **sim.CONVERGED_PATH)``):
-#: every intermediate equilibrium converged to 1e-5 m, sub-steps of 1.5 cm, and the gripper's motion carried
-#: down the bar in full. The defaults take one Newton iteration per intermediate sub-step instead, on a finer
-#: path. Both end in equilibrium to the same tolerances. From the same 1,536 starts (``python -m
-#: benchmarks.branches``, seeds 0 and 1), the defaults took 5.8 Newton iterations per control step against
-#: 8.5, and ended on the other branch than MuJoCo C's converged dynamics in 42 control steps against 41
-#: (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare against: 144). The trained agents of
-#: ``docs/RESULTS.md`` were made with these options (add ``ftol=float("inf")`` for that control step exactly).
-CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0})
+#: every intermediate equilibrium converged to 1e-5 m, sub-steps of 1.5 cm, the gripper's motion carried
+#: down the bar in full, and two steps per factorisation at the same pose. The defaults take one Newton or
+#: chord step per intermediate sub-step instead, on a finer path, with one factorisation serving up to three
+#: sub-steps (``chord_path``). Both end in equilibrium to the same tolerances. From the same 1,536 starts
+#: (``python -m benchmarks.branches``, seeds 0 and 1) the defaults took 4.2 Newton iterations (factorisations)
+#: per control step against 8.5; both ended on the other branch than MuJoCo C's converged dynamics in about
+#: 40 control steps (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare against: 144;
+#: ``benchmarks/RESULTS.md``). The trained agents of ``docs/RESULTS.md`` were made with these options (add
+#: ``ftol=float("inf")`` for that control step exactly).
+CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0, "chord": 1,
+                                   "chord_path": False})
 
 
 @struct.dataclass
@@ -143,8 +146,9 @@ def move_tcp(
     ftol: float = 1e-6,
     xtol_path: float = 1.0,
     max_iter: int = 40,
-    chord: int = 1,
+    chord: int = 2,
     carry: float = 0.75,
+    chord_path: bool = True,
 ) -> SimState:
     """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
 
@@ -152,14 +156,17 @@ def move_tcp(
     input), or one after which no equilibrium is found, leaves the state as it was with ``rejected`` set and
     ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
 
-    The path is followed by one flat loop of Newton iterations (:func:`mjx_dlo.flex.newton_step`), so that
-    under ``vmap`` the batch costs as many iterations as its slowest member. A sub-step ends when a Newton
-    step is shorter than ``xtol_path`` (by default 1 m, so after one successful iteration: a
-    predictor-corrector path), and the state at the next is predicted by extrapolating the last two (the
-    first by carrying the gripper's motion down the bar with a weight growing linearly from 0 at the clamp
-    to ``carry`` at the top). The final equilibrium is converged to ``xtol`` and ``ftol``. :data:`CONVERGED_PATH`
-    converges every intermediate equilibrium instead (the earlier defaults: the same final accuracy, more
-    iterations).
+    The path is followed by one flat loop of Newton iterations (:func:`mjx_dlo.flex.newton_step`: one
+    factorisation of the Hessian, then 1 + ``chord`` steps with it), so that under ``vmap`` the batch costs as
+    many iterations as its slowest member. A sub-step ends when a step is shorter than ``xtol_path`` (by
+    default 1 m, so after one successful step: a predictor-corrector path), and the state at the next is
+    predicted by extrapolating the last two (the first by carrying the gripper's motion down the bar with a
+    weight growing linearly from 0 at the clamp to ``carry`` at the top). With ``chord_path`` (the default)
+    the steps after one that ends an intermediate sub-step are taken at the next sub-steps' gripper poses, so
+    one factorisation serves up to 1 + ``chord`` sub-steps; without it, all 1 + ``chord`` steps are taken at
+    the same pose and judged together. The final equilibrium is converged to ``xtol`` and ``ftol``.
+    :data:`CONVERGED_PATH` converges every intermediate equilibrium instead (the earlier defaults: the same
+    final accuracy, about twice the iterations).
 
     Args:
       max_substep, max_subrot: longest TCP move (m) / turn (rad) between two equilibria along the path.
@@ -171,8 +178,11 @@ def move_tcp(
       chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
       carry: share of the gripper's first sub-step carried to the bar's top layers by the predictor (the
         top layer itself always goes with the gripper).
+      chord_path: the chord steps go on along the path (each step judged on its own), rather than all at one
+        sub-step's pose.
     """
-    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry)
+    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry,
+                   chord_path)
     path = _plan(model, state, pos, quat, opts)
     body = _newton_body(model, path, opts)
     c = jax.lax.while_loop(lambda c: _active(path, c), body, _start(model, state, path, opts.carry))
@@ -191,6 +201,7 @@ class _Settle(NamedTuple):
     max_iter: int
     chord: int
     carry: float
+    chord_path: bool
 
 
 @struct.dataclass
@@ -239,28 +250,45 @@ def _active(path: _Path, c: _Carry) -> jax.Array:
 
 
 def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
-    """One Newton iteration of the flat loop over the path's sub-steps (carry -> carry)."""
+    """One Newton iteration of the flat loop over the path's sub-steps (carry -> carry).
+
+    One factorisation of the Hessian, then 1 + ``opts.chord`` steps with it (:func:`mjx_dlo.flex.newton_step`).
+    With ``opts.chord_path`` each step is judged on its own, and a step that ends an intermediate sub-step is
+    followed by the next one at the next sub-step's gripper pose, from the predicted state: one
+    factorisation then serves up to 1 + ``chord`` sub-steps."""
     fm = model.flex
 
-    def body(c: _Carry) -> _Carry:
-        k, x, x_prev, it, shift, failed_before = c
+    def held_at(k):
         p, r = _pose_at(model, path, k)
-        x_new, step, force, failed = flex.newton_step(fm, x, scene.held_positions(model, p, r), shift,
-                                                      opts.chord)
+        return scene.held_positions(model, p, r)
+
+    def judge(k, x, x_prev, x_new, step, force):
+        """Advance the sub-step after a step to ``x_new``: (k, x, x_prev)."""
         final = k == path.n
         # The final equilibrium also needs a small net force where the last step started (the force after
         # it is smaller still): in the bar's stiff directions a step under xtol can leave a force of 1e-6 N.
         conv = jnp.where(final, (step <= opts.xtol) & (force <= opts.ftol), step <= opts.xtol_path)
         advance = conv & ~final
-        x_next = jnp.where(advance, 2.0 * x_new - x_prev, x_new)
-        return (
-            jnp.where(conv, k + 1, k),
-            x_next,
-            jnp.where(advance, x_new, x_prev),
-            it + 1,
-            flex.next_shift(shift, failed, failed_before),
-            failed,
-        )
+        return (jnp.where(conv, k + 1, k), jnp.where(advance, 2.0 * x_new - x_prev, x_new),
+                jnp.where(advance, x_new, x_prev))
+
+    def body(c: _Carry) -> _Carry:
+        k, x, x_prev, it, shift, failed_before = c
+        if not opts.chord_path:
+            x_new, step, force, failed = flex.newton_step(fm, x, held_at(k), shift, opts.chord)
+            k, x, x_prev = judge(k, x, x_prev, x_new, step, force)
+        else:
+            x = x.at[fm.held].set(held_at(k))
+            factor = flex.newton_factor(fm, x, shift)
+            for j in range(1 + opts.chord):
+                if j > 0:  # the sub-step may have advanced (or the path ended: then nothing changes)
+                    x = x.at[fm.held].set(held_at(jnp.minimum(k, path.n)))
+                x_new, step, force, failed_j = flex.newton_move(fm, factor, x, shift)
+                failed = failed_j if j == 0 else failed
+                on = k <= path.n
+                moved = judge(k, x, x_prev, x_new, step, force)
+                k, x, x_prev = jax.tree.map(lambda a, b, on=on: jnp.where(on, a, b), moved, (k, x, x_prev))
+        return (k, x, x_prev, it + 1, flex.next_shift(shift, failed, failed_before), failed)
 
     return body
 
@@ -306,8 +334,9 @@ def move_tcp_batch(
     ftol: float = 1e-6,
     xtol_path: float = 1.0,
     max_iter: int = 40,
-    chord: int = 1,
+    chord: int = 2,
     carry: float = 0.75,
+    chord_path: bool = True,
     mesh: Mesh | None = None,
     max_batch: int | None = None,
 ) -> SimState:
@@ -337,7 +366,8 @@ def move_tcp_batch(
     (each slice packed as above; the result is the same). Default: :data:`MAX_MESH_BATCH` when ``mesh`` spans
     several host devices, where larger shares have hung XLA's CPU runtime; otherwise the whole batch at once.
     """
-    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry)
+    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry,
+                   chord_path)
     if mesh is not None and mesh.size > 1:
         spec = PartitionSpec(mesh.axis_names[0])
         cap = max_batch if max_batch is not None else (MAX_MESH_BATCH if _host_devices(mesh) else None)

@@ -147,10 +147,29 @@ def test_statics_match_mujoco(model, statics, settle):
 
 
 def test_default_path_takes_fewer_iterations(statics):
-    """The default path (one Newton iteration per intermediate sub-step) reaches the same equilibria as
-    sim.CONVERGED_PATH (above) in fewer Newton iterations."""
+    """The default path (one step per intermediate sub-step, a factorisation serving up to three of them)
+    reaches the same equilibria as sim.CONVERGED_PATH (above) in fewer Newton iterations."""
     it = statics["iterations"]
     assert it["default"] < 0.8 * it["converged"], it
+
+
+def test_chord_path_with_one_step_per_factorisation_is_the_plain_path(model):
+    """With one step per factorisation (chord=0) there are no chord steps to take along the path, so
+    ``chord_path`` (each step judged on its own, later steps at later poses) must give exactly the plain loop
+    (all steps of an iteration at one pose, judged together): the same states and iteration counts."""
+    rng = np.random.default_rng(5)
+    s0 = sim.init(model)
+    n = 8
+    pos = np.asarray(s0.tcp_pos) + rng.uniform(-MAX_COMMAND, MAX_COMMAND, (n, 3)) / np.sqrt(3)
+    quat = np.stack([down_quat(a, b) for a, b in rng.uniform(-0.2, 0.2, (n, 2))])
+    out = {}
+    for chord_path in (True, False):
+        move = jax.jit(jax.vmap(lambda s, p, q, c=chord_path: sim.move_tcp(model, s, p, q, chord=0, chord_path=c)))
+        out[chord_path] = move(batch(s0, n), jnp.asarray(pos), jnp.asarray(quat))
+    assert not np.any(np.asarray(out[True].rejected))
+    assert np.min(np.asarray(out[True].iterations)) >= 3  # several sub-steps each
+    np.testing.assert_array_equal(np.asarray(out[True].iterations), np.asarray(out[False].iterations))
+    np.testing.assert_array_equal(np.asarray(out[True].x), np.asarray(out[False].x))
 
 
 @pytest.mark.parametrize("settle", SETTLES)
