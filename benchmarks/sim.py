@@ -21,6 +21,7 @@ Newton iteration (one chunk of bent bars on one core, as each host device runs i
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import platform
@@ -189,7 +190,9 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
 
 def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
     """Microseconds per environment of each part of one Newton iteration, as ``move_tcp_batch`` runs it: one
-    chunk of ``batch`` environments on one core (the worker pins itself before JAX starts, as each host device
+    factorisation (``newton_factor``) and 1 + ``chord`` steps with it (``newton_move``; ``newton_step`` with
+    the control step's default ``chord`` times them together, all at one pose), on one chunk of ``batch``
+    environments on one core (the worker pins itself before JAX starts, as each host device
     runs on one thread), median of ``calls`` calls.
 
     The inputs are bent bars at equilibrium after one random control step, with the gripper then moved by
@@ -211,6 +214,7 @@ def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
     held = x[:, fm.held] + 0.002
     blocks = jax.jit(jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)))(x)
     fac = jax.jit(jax.vmap(flex.block_cholesky))(*blocks)
+    chord = inspect.signature(sim.move_tcp).parameters["chord"].default  # the default control step's
     rhs = x[:, fm.free].reshape(batch, fm.n_free_layers, fm.block)
     p = jnp.asarray(commands(batch, 2)[1])
     parts = [
@@ -219,7 +223,10 @@ def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
         ("Hessian blocks", jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)), (x,)),
         ("block Cholesky", jax.vmap(flex.block_cholesky), blocks),
         ("block solve", jax.vmap(flex.block_solve), (fac, rhs)),
-        ("newton_step (all of it)", jax.vmap(lambda x, h: flex.newton_step(fm, x, h, jnp.zeros(()))), (x, held)),
+        ("newton_factor (H + Cholesky)", jax.vmap(lambda x: flex.newton_factor(fm, x, jnp.zeros(()))), (x,)),
+        ("newton_move (one step)", jax.vmap(lambda f, x: flex.newton_move(fm, f, x, jnp.zeros(()))), (fac, x)),
+        (f"newton_step, chord={chord}", jax.vmap(lambda x, h: flex.newton_step(fm, x, h, jnp.zeros(()), chord)),
+         (x, held)),
         ("IK (once per control step)", jax.vmap(lambda q, p, r: robot.ik(model.arm, q, p, r).q), (state.q, p, quat)),
     ]
     out = []

@@ -46,8 +46,8 @@ MAX_SUBROT = 0.075
 #: chord step per intermediate sub-step instead, on a finer path, with one factorisation serving up to three
 #: sub-steps (``chord_path``). Both end in equilibrium to the same tolerances. From the same 1,536 starts
 #: (``python -m benchmarks.branches``, seeds 0 and 1) the defaults took 4.2 Newton iterations (factorisations)
-#: per control step against 8.5; both ended on the other branch than MuJoCo C's converged dynamics in about
-#: 40 control steps (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare against: 144;
+#: per control step against 8.5, and ended on the other branch than MuJoCo C's converged dynamics in 42
+#: control steps against 41 (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare against: 144;
 #: ``benchmarks/RESULTS.md``). The trained agents of ``docs/RESULTS.md`` were made with these options (add
 #: ``ftol=float("inf")`` for that control step exactly).
 CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0, "chord": 1,
@@ -278,11 +278,15 @@ def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
             x_new, step, force, failed = flex.newton_step(fm, x, held_at(k), shift, opts.chord)
             k, x, x_prev = judge(k, x, x_prev, x_new, step, force)
         else:
-            x = x.at[fm.held].set(held_at(k))
+            # The gripper's poses at the sub-steps this iteration can reach, in one batched evaluation of the
+            # arm's kinematics (three separate ones cost about 9% of an iteration).
+            k0 = k
+            helds = jax.vmap(held_at)(jnp.minimum(k0 + jnp.arange(1 + opts.chord), path.n))
+            x = x.at[fm.held].set(helds[0])
             factor = flex.newton_factor(fm, x, shift)
             for j in range(1 + opts.chord):
                 if j > 0:  # the sub-step may have advanced (or the path ended: then nothing changes)
-                    x = x.at[fm.held].set(held_at(jnp.minimum(k, path.n)))
+                    x = x.at[fm.held].set(helds[jnp.minimum(k, path.n) - k0])
                 x_new, step, force, failed_j = flex.newton_move(fm, factor, x, shift)
                 failed = failed_j if j == 0 else failed
                 on = k <= path.n
