@@ -155,8 +155,10 @@ def test_default_path_takes_fewer_iterations(statics):
 
 def test_chord_path_with_one_step_per_factorisation_is_the_plain_path(model):
     """With one step per factorisation (chord=0) there are no chord steps to take along the path, so
-    ``chord_path`` (each step judged on its own, later steps at later poses) must give exactly the plain loop
-    (all steps of an iteration at one pose, judged together): the same states and iteration counts."""
+    ``chord_path`` (each step judged on its own, later steps at later poses) must give the plain loop (all steps
+    of an iteration at one pose, judged together): the same iteration counts, and the same states to round-off
+    (``chord_path`` evaluates an iteration's gripper poses in one batched call of the arm's kinematics, which
+    can differ from separate calls in the last bit)."""
     rng = np.random.default_rng(5)
     s0 = sim.init(model)
     n = 8
@@ -169,7 +171,7 @@ def test_chord_path_with_one_step_per_factorisation_is_the_plain_path(model):
     assert not np.any(np.asarray(out[True].rejected))
     assert np.min(np.asarray(out[True].iterations)) >= 3  # several sub-steps each
     np.testing.assert_array_equal(np.asarray(out[True].iterations), np.asarray(out[False].iterations))
-    np.testing.assert_array_equal(np.asarray(out[True].x), np.asarray(out[False].x))
+    np.testing.assert_allclose(np.asarray(out[True].x), np.asarray(out[False].x), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("settle", SETTLES)
