@@ -110,35 +110,35 @@ def settles() -> dict[str, dict]:
     factorisation per intermediate sub-step of 1.25 cm, its two steps at the same pose)."""
     from mjx_dlo import sim
 
-    out = {"default": {}, "converged": dict(sim.CONVERGED_PATH),
-           "2026-12-18": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
-    return out
+    return {"default": {}, "converged": dict(sim.CONVERGED_PATH),
+            "2026-12-18": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
 
 
 def parse_options(items: list[str]) -> dict:
-    """``KEY=VALUE`` strings -> keyword options of ``sim.move_tcp_batch`` (ints for the integer options)."""
+    """``KEY=VALUE`` strings -> keyword options of ``sim.move_tcp_batch``, each parsed as the type of its
+    default (``true`` / ``false`` / ``1`` / ``0`` for the booleans)."""
     import inspect
 
     from mjx_dlo import sim
 
-    known = [k for k, p in inspect.signature(sim.move_tcp_batch).parameters.items() if p.kind == p.KEYWORD_ONLY
-             and k not in ("mesh", "max_batch")]
-    ints = {"chord", "max_iter", "max_substeps", "chunk", "inner"}
-    bools = {"chord_path": {"1": True, "true": True, "0": False, "false": False}}
+    defaults = {k: p.default for k, p in inspect.signature(sim.move_tcp_batch).parameters.items()
+                if p.kind == p.KEYWORD_ONLY and k not in ("mesh", "max_batch")}
+    bools = {"1": True, "true": True, "0": False, "false": False}
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
-        if not sep or key not in known:
-            raise SystemExit(f"--options takes KEY=VALUE with KEY one of {known}, got {item!r}")
-        if key in bools:
-            if value.lower() not in bools[key]:
+        if not sep or key not in defaults:
+            raise SystemExit(f"--options takes KEY=VALUE with KEY one of {list(defaults)}, got {item!r}")
+        kind = type(defaults[key])
+        if kind is bool:
+            if value.lower() not in bools:
                 raise SystemExit(f"--options {key}: takes true or false, got {value!r}")
-            out[key] = bools[key][value.lower()]
+            out[key] = bools[value.lower()]
             continue
         try:
-            out[key] = int(value) if key in ints else float(value)
+            out[key] = kind(value)
         except ValueError:
-            raise SystemExit(f"--options {key}: not a number: {value!r}") from None
+            raise SystemExit(f"--options {key}: not a {kind.__name__}: {value!r}") from None
     return out
 
 

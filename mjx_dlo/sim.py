@@ -288,7 +288,8 @@ def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
                 if j > 0:  # the sub-step may have advanced (or the path ended: then nothing changes)
                     x = x.at[fm.held].set(helds[jnp.minimum(k, path.n) - k0])
                 x_new, step, force, failed_j = flex.newton_move(fm, factor, x, shift)
-                failed = failed_j if j == 0 else failed
+                if j == 0:  # the factorisation's own step: what the shift schedule goes by
+                    failed = failed_j
                 on = k <= path.n
                 moved = judge(k, x, x_prev, x_new, step, force)
                 k, x, x_prev = jax.tree.map(lambda a, b, on=on: jnp.where(on, a, b), moved, (k, x, x_prev))
