@@ -492,7 +492,10 @@ def step(fm: FlexModel, x: jax.Array, v: jax.Array, held_next: jax.Array) -> tup
 
 #: Largest vertex displacement one Newton step may take, m (a trust cap near buckling points).
 MAX_STEP = 0.05
-_ALPHAS = np.array([1.0, 3.0, 9.0])
+#: Step lengths (multiples of the Newton step) tried by :func:`newton_move`: the longer ones only while the
+#: Hessian is shifted, then the backtracking ones.
+_LONGER = np.array([1.0, 3.0, 9.0])
+_BACKTRACK = 0.5 ** np.arange(1, 5)
 
 
 def newton_step(
@@ -502,8 +505,9 @@ def newton_step(
 
     Factorises H + shift I, with H the exact Hessian of :func:`energy` (block-tridiagonal Cholesky), and
     takes 1 + ``chord`` steps with that one factor: each solves (H + shift I) dx = f_free at the current
-    positions, caps the step at :data:`MAX_STEP`, and takes it (with a shift: or 3 or 9 times it, whichever
-    is lowest) if it lowers the energy (Armijo), else stays put. Assembling and factorising H costs about
+    positions, caps the step at :data:`MAX_STEP`, and takes it if it lowers the energy (Armijo), else the
+    longest of 1/2 ... 1/16 of it that does (with a shift: whichever of 1/16 ... 1, 3 or 9 times it lowers the
+    energy most), else stays put. Assembling and factorising H costs about
     three times a step, and a step with a slightly old factor does nearly as well as a fresh one, so the
     chord steps make an iteration cheaper per unit of progress. (:func:`newton_factor` and
     :func:`newton_move` are its two parts.)
@@ -563,13 +567,18 @@ def newton_move(
     e0, coef = _line_energy(fm, x, g, t, jnp.zeros_like(x).at[free].set(dx))
     # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
     # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
-    # (Newton) steps are taken as they are: near a minimum the energy differences between the three are
-    # round-off, and picking a longer one would undo the convergence.
-    alphas = jnp.minimum(_ALPHAS, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-    alphas = jnp.where(shift > 0, jnp.maximum(alphas, 1.0), 1.0)
+    # (Newton) steps are taken as they are when they pass: near a minimum the energy differences between the
+    # lengths are round-off, and picking another would undo the convergence. Either kind backtracks to 1/2 ...
+    # 1/16 of the step when the longer ones fail (a chord step with a factor from another pose, or a step
+    # past a buckling point, often overshoots): the line energy is an exact quartic, so each length costs a
+    # few scalar operations. (Measured from the same 1,536 starts: 8% fewer Newton iterations per control
+    # step than without backtracking, the same branches; ``benchmarks/RESULTS.md``, eighteenth session.)
+    longer = jnp.minimum(_LONGER, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
+    alphas = jnp.concatenate([jnp.where(shift > 0, jnp.maximum(longer, 1.0), 1.0), _BACKTRACK])
     drop = alphas * (coef[0] + alphas * (coef[1] + alphas * (coef[2] + alphas * coef[3])))
     ok = drop <= -1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
-    best = jnp.argmin(jnp.where(ok, drop, jnp.inf))
+    # shifted: the lowest energy that passes; unshifted: the first that passes (1 before the backtracking)
+    best = jnp.where(shift > 0, jnp.argmin(jnp.where(ok, drop, jnp.inf)), jnp.argmax(ok))
     failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
     dx = alphas[best] * dx
     step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
@@ -581,11 +590,11 @@ def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) ->
     """Hessian shift (N/m) for the next Newton iteration.
 
     x4 (at least 10) after a failed factorisation; kept after the first success that follows a failure;
-    quartered after further successes (0 below 1e-2). This stays within a small factor above the magnitude
+    divided by 8 after further successes (0 below 1e-2). This stays within a small factor above the magnitude
     of the most negative curvature, where steps along the buckling mode are largest.
     """
     grown = jnp.maximum(4.0 * shift, 10.0)
-    shrunk = jnp.where(shift < 1e-2, 0.0, 0.25 * shift)
+    shrunk = jnp.where(shift < 1e-2, 0.0, 0.125 * shift)
     return jnp.where(failed, grown, jnp.where(failed_before, shift, shrunk))
 
 
