@@ -505,11 +505,11 @@ def newton_step(
 
     Factorises H + shift I, with H the exact Hessian of :func:`energy` (block-tridiagonal Cholesky), and
     takes 1 + ``chord`` steps with that one factor: each solves (H + shift I) dx = f_free at the current
-    positions, caps the step at :data:`MAX_STEP`, and takes it if it lowers the energy (Armijo), else the
-    longest of 1/2 ... 1/16 of it that does (with a shift: whichever of 1/16 ... 1, 3 or 9 times it lowers the
-    energy most), else stays put. Assembling and factorising H costs about
-    three times a step, and a step with a slightly old factor does nearly as well as a fresh one, so the
-    chord steps make an iteration cheaper per unit of progress. (:func:`newton_factor` and
+    positions, caps the step at :data:`MAX_STEP`, and takes it, scaled to the energy's minimum along it, if
+    that lowers the energy (Armijo), else the longest of 1/2 ... 1/16 of it that does (with a shift: whichever
+    of 1/16 ... 1, 3 or 9 times it lowers the energy most), else stays put (:func:`newton_move`). Assembling
+    and factorising H costs about three times a step, and a step with a slightly old factor does nearly as
+    well as a fresh one, so the chord steps make an iteration cheaper per unit of progress. (:func:`newton_factor` and
     :func:`newton_move` are its two parts.)
 
     With ``shift = 0`` this is Newton's method (quadratic convergence). Past a buckling point the exact
@@ -565,25 +565,42 @@ def newton_move(
     slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
     dx = jnp.where(jnp.isfinite(slope), dx, 0.0)
     e0, coef = _line_energy(fm, x, g, t, jnp.zeros_like(x).at[free].set(dx))
-    # Step lengths 1, 3, 9 (within MAX_STEP) while the Hessian is shifted: a shifted step walks along a
-    # buckling mode (where the energy keeps falling), and the longer ones speed that walk up. Unshifted
-    # (Newton) steps are taken as they are when they pass: near a minimum the energy differences between the
-    # lengths are round-off, and picking another would undo the convergence. Either kind backtracks to 1/2 ...
-    # 1/16 of the step when the longer ones fail (a chord step with a factor from another pose, or a step
-    # past a buckling point, often overshoots): the line energy is an exact quartic, so each length costs a
-    # few scalar operations. (Measured from the same 1,536 starts: 8% fewer Newton iterations per control
-    # step than without backtracking, the same branches; ``benchmarks/RESULTS.md``, eighteenth session.)
-    longer = jnp.minimum(_LONGER, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
-    alphas = jnp.concatenate([jnp.where(shift > 0, jnp.maximum(longer, 1.0), 1.0), _BACKTRACK])
+    # Step lengths (multiples of dx): while the Hessian is shifted, 1, 3 and 9 (within MAX_STEP), the one
+    # that lowers the energy most: a shifted step walks along a buckling mode (where the energy keeps
+    # falling), and the longer ones speed that walk up. Unshifted, the minimiser of the energy along dx
+    # within 1/16 ... 2 when it lowers the energy at least as much as the full step: about 1 for a Newton step
+    # near a minimum (quadratic convergence is kept), and a better scale for a chord step, whose factor is from
+    # another pose. Either kind backtracks to the longest of 1/2 ... 1/16 that passes when those fail (a step
+    # past a buckling point often overshoots). The line energy is an exact quartic, so each length costs a
+    # few scalar operations. (From the same 1,536 starts, 13% fewer Newton iterations per control step than
+    # 1, 3, 9 alone, the same branches; ``benchmarks/RESULTS.md``, eighteenth session.)
+    cap = MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300)
+    longer = jnp.where(shift > 0, jnp.maximum(jnp.minimum(_LONGER, cap), 1.0), 1.0)
+    best_u = jnp.where(shift > 0, 1.0, _line_minimiser(coef, _BACKTRACK[-1], jnp.minimum(2.0, cap)))
+    alphas = jnp.concatenate([longer, best_u[None], _BACKTRACK])
     drop = alphas * (coef[0] + alphas * (coef[1] + alphas * (coef[2] + alphas * coef[3])))
     ok = drop <= -1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
-    # shifted: the lowest energy that passes; unshifted: the first that passes (1 before the backtracking)
-    best = jnp.where(shift > 0, jnp.argmin(jnp.where(ok, drop, jnp.inf)), jnp.argmax(ok))
+    n_long = len(_LONGER)
+    unshifted = jnp.where(ok[n_long] & (drop[n_long] <= drop[0]), n_long, jnp.argmax(ok))
+    best = jnp.where(shift > 0, jnp.argmin(jnp.where(ok, drop, jnp.inf)), unshifted)
     failed = ~(jnp.isfinite(slope) & (slope > 0) & jnp.any(ok))
     dx = alphas[best] * dx
     step = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(dx)))
     force = jnp.where(failed, jnp.inf, jnp.max(jnp.abs(f)))
     return jnp.where(failed, x, x.at[free].add(dx)), step, force, failed
+
+
+def _line_minimiser(coef: jax.Array, lo: float, hi: jax.Array, iterations: int = 6) -> jax.Array:
+    """The step length a in [lo, hi] nearest 1 where the quartic line energy a (c1 + a (c2 + a (c3 + a c4)))
+    (:func:`_line_energy`'s ``coef``) is stationary: Newton's method on its derivative from a = 1, each
+    iterate kept where the curvature is not positive. () float."""
+    c1, c2, c3, c4 = coef
+    a = jnp.ones((), coef.dtype)
+    for _ in range(iterations):
+        slope = c1 + a * (2.0 * c2 + a * (3.0 * c3 + a * 4.0 * c4))
+        curv = 2.0 * c2 + a * (6.0 * c3 + a * 12.0 * c4)
+        a = jnp.clip(jnp.where(curv > 0, a - slope / curv, a), lo, hi)
+    return jnp.where(jnp.isfinite(a), a, 1.0)
 
 
 def next_shift(shift: jax.Array, failed: jax.Array, failed_before: jax.Array) -> jax.Array:

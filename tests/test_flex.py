@@ -229,6 +229,60 @@ def test_line_energy_is_the_energy_along_the_line(model):
         assert abs(float(quartic - diff)) <= 1e-9 * abs(float(diff)), (a, float(quartic), float(diff))
 
 
+def _energy_along(fm, x, dx, alphas) -> np.ndarray:
+    """flex.energy(x + a dx) for each a: the independent reference for the line search."""
+    energy = jax.jit(jax.vmap(lambda a: flex.energy(fm, x + a * dx)))
+    return np.asarray(energy(jnp.asarray(alphas)))
+
+
+def _soft_factor_direction(fm, rng, softness: float):
+    """A random deformed state x, and a descent direction dx = (softness * H_mj + I)^-1 f(x) from a factor of
+    MuJoCo's (positive semi-definite) H scaled by ``softness``: a chord step whose factor is too soft or too
+    stiff, whose energy minimum along the line is not at 1."""
+    x, _ = random_state(fm, rng, dx=0.01)
+    x = jnp.asarray(x)
+    diag, upper = flex.hessian_blocks(fm, x)
+    factor = flex.block_cholesky(softness * diag + jnp.eye(fm.block), softness * upper)
+    f = (flex.elastic_force(fm, x) + flex.gravity_force(fm))[fm.free]
+    step = flex.block_solve(factor, f.reshape(fm.n_free_layers, fm.block)).reshape(-1, 3)
+    return x, factor, jnp.zeros_like(x).at[fm.free].set(step)
+
+
+@pytest.mark.parametrize("softness", [0.5, 1.0])
+def test_line_minimiser_is_the_energy_minimum_along_the_line(model, softness):
+    """flex._line_minimiser, from the quartic's coefficients, against flex.energy on a fine grid of lengths."""
+    fm = model.flex
+    x, _, dx = _soft_factor_direction(fm, np.random.default_rng(3), softness)
+    g = flex._pair_edge_vectors(fm, x)
+    _, c = flex._line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
+    grid = np.linspace(1 / 16, 2.0, 3001)
+    e = _energy_along(fm, x, dx, grid)
+    ref = grid[np.argmin(e)]
+    assert 1 / 16 < ref < 2.0, ref  # an interior minimum, away from 1
+    assert abs(ref - 1.0) > 0.05, ref
+    got = float(flex._line_minimiser(c, 1 / 16, 2.0))
+    assert abs(got - ref) <= grid[1] - grid[0], (got, ref)
+    # clipped to the interval when the minimum lies beyond it
+    lo, hi = (1 / 16, 0.5 * ref) if ref > 1 else (1.5 * ref, 2.0)
+    assert float(flex._line_minimiser(c, lo, hi)) == pytest.approx(hi if ref > 1 else lo)
+
+
+def test_unshifted_step_goes_to_the_energy_minimum_along_it(model):
+    """newton_move with a factor too stiff (1.3 x MuJoCo's H): the step is scaled to the energy's minimum along
+    it (about 1.7x), so it lowers the energy as far as the best length on a fine grid does."""
+    fm = model.flex
+    x, factor, dx = _soft_factor_direction(fm, np.random.default_rng(4), 1.3)
+    assert 2.0 * float(jnp.max(jnp.abs(dx))) < flex.MAX_STEP  # no cap on the lengths tried
+    x_new, step, _, failed = flex.newton_move(fm, factor, x, jnp.zeros(()))
+    assert not bool(failed)
+    grid = np.linspace(1 / 16, 2.0, 3001)
+    e = _energy_along(fm, x, dx, grid)
+    scale = float(step) / float(jnp.max(jnp.abs(dx)))
+    assert abs(scale - grid[np.argmin(e)]) <= grid[1] - grid[0], (scale, grid[np.argmin(e)])
+    e_new = float(flex.energy(fm, x_new))
+    assert e_new <= e.min() + 1e-9 * abs(e.min()), (e_new, e.min(), float(flex.energy(fm, x)))
+
+
 def test_pair_topology_rejects_irregular_grids(model):
     fm = model.flex
     tets, k, rest = np.asarray(fm.tets), np.asarray(fm.stiffness), np.asarray(fm.rest_sq)
