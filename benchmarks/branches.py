@@ -13,7 +13,7 @@ the reference, MuJoCo C's converged dynamics (h = 20 ms, settled below 1e-5 m/s)
    benchmarks run it);
 3. the JAX engine runs them again with each named set of options (``default``; ``converged``:
    :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged, the defaults before 2026-12-18;
-   ``2026-12-18``, the defaults of that day);
+   ``2026-12-18``, the path options of the sixteenth session's defaults; all with today's line search);
 4. per control step and setting, the largest feature-point distance to the reference: within 1 mm is the
    same equilibrium, more than 1 cm apart the other branch.
 
@@ -106,8 +106,9 @@ SETTLES = ("default", "converged", "2026-12-18")
 
 def settles() -> dict[str, dict]:
     """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults; ``converged``,
-    :data:`sim.CONVERGED_PATH` (the defaults before 2026-12-18); ``2026-12-18``, the defaults of that day (one
-    factorisation per intermediate sub-step of 1.25 cm, its two steps at the same pose)."""
+    :data:`sim.CONVERGED_PATH` (the defaults before 2026-12-18); ``2026-12-18``, the path options of the
+    sixteenth session's defaults (one factorisation per intermediate sub-step of 1.25 cm, its two steps at the
+    same pose). Options only: all three take today's Newton step and line search (``flex.newton_move``)."""
     from mjx_dlo import sim
 
     return {"default": {}, "converged": dict(sim.CONVERGED_PATH),

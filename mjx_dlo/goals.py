@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_dlo import boxes, sim
+from mjx_dlo import boxes, flex, sim
 from mjx_dlo.scene import SceneModel
 
 FORMAT_VERSION = 1
@@ -139,14 +139,23 @@ def cache_dir() -> Path:
     return Path(os.environ.get("MJX_DLO_CACHE", Path.home() / ".cache" / "mjx_dlo"))
 
 
+#: The functions whose code decides where a control step ends, besides its options: their source is part of
+#: :func:`control_step_tag`, so that a set made by an earlier step rule (the line search changed on
+#: 2026-12-18, eighteenth session) is not reused.
+STEP_RULE = (sim._newton_body, sim._start, flex.newton_factor, flex.newton_move, flex.next_shift,
+             flex._line_minimiser)
+
+
 def control_step_tag() -> str:
     """8 hex digits naming the control step that makes the goals: the default options of
-    :func:`mjx_dlo.sim.move_tcp_batch` that change its result. Part of a cached set's file name, so that a set
-    made by another version of the control step (its path options changed on 2026-12-18) is not reused."""
+    :func:`mjx_dlo.sim.move_tcp_batch` that change its result, and the source of :data:`STEP_RULE`. Part of a
+    cached set's file name, so that a set made by another version of the control step (its path options changed
+    on 2026-12-18) is not reused."""
     skip = {"chunk", "inner", "mesh", "max_batch"}  # how the batch is run, not what it computes
     opts = {k: p.default for k, p in inspect.signature(sim.move_tcp_batch).parameters.items()
             if p.kind == p.KEYWORD_ONLY and k not in skip}
-    return hashlib.sha1(json.dumps(opts, sort_keys=True).encode()).hexdigest()[:8]
+    code = [inspect.getsource(f) for f in STEP_RULE]
+    return hashlib.sha1(json.dumps([opts, code], sort_keys=True).encode()).hexdigest()[:8]
 
 
 def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str,

@@ -45,11 +45,12 @@ MAX_SUBROT = 0.075
 #: down the bar in full, and two steps per factorisation at the same pose. The defaults take one Newton or
 #: chord step per intermediate sub-step instead, on a finer path, with one factorisation serving up to three
 #: sub-steps (``chord_path``). Both end in equilibrium to the same tolerances. From the same 1,536 starts
-#: (``python -m benchmarks.branches``, seeds 0 and 1) the defaults took 4.2 Newton iterations (factorisations)
-#: per control step against 8.5, and ended on the other branch than MuJoCo C's converged dynamics in 42
-#: control steps against 41 (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare against: 144;
-#: ``benchmarks/RESULTS.md``). The trained agents of ``docs/RESULTS.md`` were made with these options (add
-#: ``ftol=float("inf")`` for that control step exactly).
+#: (``python -m benchmarks.branches``, seeds 0 and 1, 2026-12-18) the defaults took 3.7 Newton iterations
+#: (factorisations) per control step against 7.9, and ended on the other branch than MuJoCo C's converged
+#: dynamics in 41 control steps against 44 (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare
+#: against: 144; ``benchmarks/RESULTS.md``). The trained agents of ``docs/RESULTS.md`` were made with these
+#: options and the line search of :func:`mjx_dlo.flex.newton_move` before its backtracking (eighteenth session):
+#: ``git checkout 73d997f`` for that simulator exactly.
 CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0, "chord": 1,
                                    "chord_path": False})
 
