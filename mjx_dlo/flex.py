@@ -580,6 +580,8 @@ def newton_move(
     alphas = jnp.concatenate([longer, best_u[None], _BACKTRACK])
     drop = alphas * (coef[0] + alphas * (coef[1] + alphas * (coef[2] + alphas * coef[3])))
     ok = drop <= -1e-4 * alphas * slope + 1e-13 * (1.0 + jnp.abs(e0))
+    # Shifted: the lowest energy that passes. Unshifted: the line minimum (index n_long) when it passes and is no
+    # worse than the full step, else the first that passes (the full step before the backtracking ones).
     n_long = len(_LONGER)
     unshifted = jnp.where(ok[n_long] & (drop[n_long] <= drop[0]), n_long, jnp.argmax(ok))
     best = jnp.where(shift > 0, jnp.argmin(jnp.where(ok, drop, jnp.inf)), unshifted)
