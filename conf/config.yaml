@@ -6,13 +6,14 @@ defaults:
   - _self_
   - agent: position
   - ddpg: paper
-  - budget: paper        # budget=30min: the measured 30-minute recipe (conf/budget/30min.yaml)
+  - budget: paper        # budget=fast: the same 0.96 M transitions in 240 environments (conf/budget/fast.yaml)
   - override hydra/job_logging: none
   - override hydra/hydra_logging: none
 
 # environment
 reward: max              # max, mean, sum, dtw
-goals: null              # goal set (seen, unseen, large, *_flat) or an .npz file; null: the agent's default
+goals: null              # goal set (seen, unseen, large, val, *_flat) or an .npz file; null: seen
+box: null                # pose box: zeta, flat, union; null: the goal's zeta box (ac3 / ac6: union, flat on *_flat)
 n_per_zeta: 125          # goal-set size per orientation (x 8); generated and cached on first use
 delta: null              # success threshold, m (rad for orientation); null: 0.05 m / 3 degrees
 episode_length: null     # control steps per episode; null: 300 (100 for orientation)

@@ -80,6 +80,15 @@ def goal_box(zeta, size: str) -> np.ndarray:
     return _ZETA_BOXES[z][0] if size == "large" else _ZETA_BOXES[z][1 + GOAL_SIZES.index(size)]
 
 
+#: The union of every orientation's pose box and the zeta = 0 one: a box that cuts no goal of any set out, the
+#: AC3 / AC6 pose box on the MultiAC6 goal sets (they start pointing down, whatever the goal's zeta).
+UNION_POSE_BOX = np.stack([np.min([b[0][0] for b in _ZETA_BOXES.values()] + [FLAT_POSE_BOX[0]], axis=0),
+                           np.max([b[0][1] for b in _ZETA_BOXES.values()] + [FLAT_POSE_BOX[1]], axis=0)])
+#: Pose-box rules of an environment: ``zeta`` (the box of the goal's orientation, MultiAC6), ``flat`` (the
+#: zeta = 0 box of the authors' AC3 / AC6 code), ``union`` (:data:`UNION_POSE_BOX`).
+BOX_RULES = ("zeta", "flat", "union")
+
+
 def pose_boxes(zetas: np.ndarray) -> np.ndarray:
     """(n, 2, 3) pose boxes for n orientations (n, 2)."""
     return np.stack([pose_box(z) for z in np.asarray(zetas)])

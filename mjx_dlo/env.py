@@ -68,6 +68,8 @@ class Env:
       delta: success threshold of the metric, m (or rad in orientation mode).
       episode_length: control steps per episode.  one_shot: orientation mode, the authors' zeta_out = action.
       model: the scene.  goals: the goal set.  starts: the episode start states, one per orientation.
+      start_index: (N,) each goal's start state.  start_zetas: (S, 2) the start states' orientations, rad.
+      box: the pose-box rule (:data:`mjx_dlo.boxes.BOX_RULES`).  pose_box: (S, 2, 3) each start's pose box, m.
     """
 
     mode: str
@@ -80,6 +82,8 @@ class Env:
     starts: sim.SimState
     start_index: np.ndarray
     start_zetas: np.ndarray
+    box: str
+    pose_box: np.ndarray
 
     @property
     def action_size(self) -> int:
@@ -191,7 +195,7 @@ class Env:
         the angles turn by ``ACTION_SCALE * action[3:]``, clipped to +-``THETA_LIMIT``. Shared by :meth:`step`
         and the MuJoCo-backend evaluation (:mod:`mjx_dlo.evaluate.mujoco`).
         """
-        box = jnp.asarray(boxes.pose_boxes(self.start_zetas))[start_index]
+        box = jnp.asarray(self.pose_box)[start_index]
         target = jnp.clip(tcp_pos + ACTION_SCALE * action[:3], box[0], box[1])
         if self.mode == "ac6":
             theta = jnp.clip(theta + ACTION_SCALE * action[3:], -THETA_LIMIT, THETA_LIMIT)
@@ -280,6 +284,7 @@ def make(
     n_per_zeta: int = 125,
     goal_folder: str | Path | None = None,
     progress: bool = True,
+    box: str | None = None,
 ) -> Env:
     """Build an environment.
 
@@ -287,19 +292,23 @@ def make(
       mode: ``position`` (Agent_p: gripper oriented to the goal's zeta at reset, MultiAC6*), ``orientation``
         (Agent_o, no bar physics), ``ac3``, ``ac6`` (start pointing down).
       reward: ``max`` (default), ``mean``, ``sum`` or ``dtw`` (:mod:`mjx_dlo.rewards`).
-      goals: a set name (default ``seen``, ``seen_flat`` for ac3 / ac6), a file path, or a :class:`GoalSet`.
+      goals: a set name (default ``seen``), a file path, or a :class:`GoalSet`.
       delta: success threshold (default 0.05 m; 3 degrees in orientation mode).
       episode_length: control steps per episode (default 300; 100 in orientation mode).
       one_shot: orientation mode only: the authors' variant, gripper angles = action (rad).
       model: the scene (default ``sim.load()``).
       seed, n_per_zeta, goal_folder: goal generation settings when ``goals`` is a set name.
+      box: where commands are clipped (:data:`mjx_dlo.boxes.BOX_RULES`). Default: the goal's orientation's box
+        (``zeta``) for position and orientation; for ac3 / ac6, which start pointing down, ``union`` (the union
+        of all pose boxes, which cuts no goal out: the paper compares them on the MultiAC6 goal sets), or
+        ``flat`` (the authors' zeta = 0 box) when every goal has zeta = 0.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
     rewards.check(reward)
     model = model if model is not None else sim.load()
     if goals is None:
-        goals = "seen_flat" if mode in ("ac3", "ac6") else "seen"
+        goals = "seen"
     if isinstance(goals, str) and goals in goals_lib.SETS:
         gs = goals_lib.load_or_generate(model, goals, seed=seed, n_per_zeta=n_per_zeta, folder=goal_folder,
                                         progress=progress)
@@ -312,11 +321,20 @@ def make(
     else:
         raise TypeError(f"goals must be a set name, a path or a GoalSet, got {type(goals).__name__}")
     zetas = np.asarray(gs.zeta)
-    if mode in ("ac3", "ac6"):
+    for z in np.unique(np.round(zetas, 6), axis=0):
+        boxes.pose_box(z)  # raises for an orientation without a workspace box
+    ac = mode in ("ac3", "ac6")
+    if box is None:
+        box = ("union" if np.any(zetas != 0) else "flat") if ac else "zeta"
+    if box not in boxes.BOX_RULES:
+        raise ValueError(f"unknown pose-box rule {box!r}; choose from {boxes.BOX_RULES}")
+    if ac:
         zetas = np.zeros_like(zetas)
     uniq, start_index = np.unique(np.round(zetas, 6), axis=0, return_inverse=True)
-    for z in uniq:
-        boxes.pose_box(z)  # raises for an orientation without a workspace box
+    if box == "zeta":
+        pose_box = boxes.pose_boxes(uniq)
+    else:
+        pose_box = np.repeat((boxes.UNION_POSE_BOX if box == "union" else boxes.FLAT_POSE_BOX)[None], len(uniq), 0)
     if mode == "orientation":
         starts = jax.vmap(lambda _: sim.init(model))(jnp.arange(len(uniq)))
     else:
@@ -334,4 +352,6 @@ def make(
         starts=starts,
         start_index=np.asarray(start_index, np.int32).reshape(-1),
         start_zetas=np.asarray(uniq),
+        box=box,
+        pose_box=np.asarray(pose_box, np.float64),
     )

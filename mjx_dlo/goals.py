@@ -8,17 +8,17 @@ settle, record. Every goal is thus reachable from an episode's start by the reco
 procedure (``sequential``: one chain of random targets per zeta, no reset between samples) is an option.
 
 Sets: ``seen`` (small goal boxes, the training set), ``unseen`` (medium), ``large`` (the pose box), 8 zetas x
-125 goals each; ``seen_flat``, ``unseen_flat``, ``large_flat``: the zeta = 0 sets of the AC3 / AC6 protocol
-(1000 goals each). ``python -m mjx_dlo.goals generate`` makes them; :func:`load_or_generate` makes a set on
-first use into the cache folder (``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``).
+125 goals each; ``seen_flat``, ``unseen_flat``, ``large_flat``: the zeta = 0 sets of the authors' AC3 / AC6 protocol
+(1000 goals each); ``val``: the validation set (:data:`VAL_N_PER_ZETA` goals per orientation in the large
+boxes, disjoint from the test sets), on which recipes are chosen. The sets of the default scene ship with the
+package (:data:`SHIPPED`); ``python -m mjx_dlo.goals generate`` makes them, and :func:`load_or_generate`
+makes any other set on first use into the cache folder (``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
-import inspect
 import json
 import os
 import time
@@ -29,8 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_dlo import boxes, flex, sim
+from mjx_dlo import boxes, sim
 from mjx_dlo.scene import SceneModel
+from mjx_dlo.version import SIM_VERSION
 
 FORMAT_VERSION = 1
 #: Largest TCP move per control step and axis, m (the paper's action scale, 0.003 * 15).
@@ -44,7 +45,11 @@ SETS = {
     "seen_flat": ("small", "flat"),
     "unseen_flat": ("medium", "flat"),
     "large_flat": ("large", "flat"),
+    "val": ("large", "zeta"),
 }
+#: Goals per orientation of the validation set ``val`` (8 x 32 = 256 goals in the large goal boxes, drawn from
+#: their own random stream): recipes and hyper-parameters are chosen on it, never on the test sets.
+VAL_N_PER_ZETA = 32
 
 
 @struct.dataclass
@@ -98,12 +103,13 @@ def goal_set(points, zeta=None, tcp_pos=None, tcp_quat=None, path=None, path_len
 
 
 def save(path: str | Path, goals: GoalSet, model: SceneModel, meta: dict) -> Path:
-    """Write a goal set as ``.npz`` (no pickle) with the format version, scene hash and parameters."""
+    """Write a goal set as ``.npz`` (no pickle) with the format version, the simulator version, the scene hash
+    and the generation parameters ``meta``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     arrays = {f.name: np.asarray(getattr(goals, f.name)) for f in dataclasses.fields(GoalSet)}
-    np.savez(tmp, format_version=FORMAT_VERSION, scene_hash=model.scene_hash,
+    np.savez_compressed(tmp, format_version=FORMAT_VERSION, sim_version=SIM_VERSION, scene_hash=model.scene_hash,
              meta=json.dumps(meta, sort_keys=True), **arrays)
     os.replace(tmp, path)  # atomic: an interrupted write never leaves a half file under the real name
     return path
@@ -112,7 +118,8 @@ def save(path: str | Path, goals: GoalSet, model: SceneModel, meta: dict) -> Pat
 def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
     """Read a goal set file; with ``model``, check it was made on that scene.
 
-    Raises FileNotFoundError, or ValueError for a corrupt file, another format version or another scene.
+    Raises FileNotFoundError, or ValueError for a corrupt file, another format version, another simulator
+    version (:data:`mjx_dlo.version.SIM_VERSION`) or another scene.
     """
     path = Path(path)
     if not path.is_file():
@@ -128,6 +135,10 @@ def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
     if int(data["format_version"]) != FORMAT_VERSION:
         raise ValueError(f"goal set {path} has format version {int(data['format_version'])}, "
                          f"this mjx_dlo reads version {FORMAT_VERSION}: regenerate it")
+    made_by = int(data["sim_version"]) if "sim_version" in data else None
+    if made_by != SIM_VERSION:
+        raise ValueError(f"goal set {path} was made by simulator version {made_by}, this mjx_dlo is version "
+                         f"{SIM_VERSION}: its shapes may differ; regenerate it (python -m mjx_dlo.goals generate)")
     if model is not None and str(data["scene_hash"]) != model.scene_hash:
         raise ValueError(f"goal set {path} was made on another scene (hash {str(data['scene_hash'])[:12]}, "
                          f"this scene {model.scene_hash[:12]}): regenerate it for this scene")
@@ -136,35 +147,27 @@ def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
 
 
 def cache_dir() -> Path:
+    """Where generated goal sets and compiled programs are cached: ``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``."""
     return Path(os.environ.get("MJX_DLO_CACHE", Path.home() / ".cache" / "mjx_dlo"))
 
 
-#: The functions whose code decides where a control step ends, besides its options: their source is part of
-#: :func:`control_step_tag`, so that a set made by an earlier step rule (the line search changed on
-#: 2026-12-18, eighteenth session) is not reused.
-STEP_RULE = (sim._newton_body, sim._start, flex.newton_factor, flex.newton_move, flex.next_shift,
-             flex._line_minimiser)
-
-
-def control_step_tag() -> str:
-    """8 hex digits naming the control step that makes the goals: the default options of
-    :func:`mjx_dlo.sim.move_tcp_batch` that change its result, and the source of :data:`STEP_RULE`. Part of a
-    cached set's file name, so that a set made by another version of the control step (its path options changed
-    on 2026-12-18) is not reused."""
-    skip = {"chunk", "inner", "mesh", "max_batch"}  # how the batch is run, not what it computes
-    opts = {k: p.default for k, p in inspect.signature(sim.move_tcp_batch).parameters.items()
-            if p.kind == p.KEYWORD_ONLY and k not in skip}
-    code = [inspect.getsource(f) for f in STEP_RULE]
-    return hashlib.sha1(json.dumps([opts, code], sort_keys=True).encode()).hexdigest()[:8]
+#: The goal sets that ship with the package (the paper's test sets and a validation set, on the default scene),
+#: named as :func:`file_name` names a cached set; :func:`load_or_generate` looks here before the cache.
+SHIPPED = Path(__file__).parent / "pretrained" / "goals"
 
 
 def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str,
              folder: str | Path | None = None) -> Path:
-    """The file of a generated goal set: named by the scene, the procedure, the size, the seed, the control
-    step (:func:`control_step_tag`) and the file format."""
+    """The file of a generated goal set: named by the scene, the procedure, the size, the seed, the simulator
+    version (:data:`mjx_dlo.version.SIM_VERSION`) and the file format."""
     folder = Path(folder) if folder is not None else cache_dir() / "goals"
-    return folder / (f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}-c{control_step_tag()}"
-                     f"-v{FORMAT_VERSION}.npz")
+    return folder / file_name(name, model, seed, n_per_zeta, procedure)
+
+
+def file_name(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str) -> str:
+    """The file name of a generated goal set (see :func:`set_path`)."""
+    return (f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}-sim{SIM_VERSION}"
+            f"-v{FORMAT_VERSION}.npz")
 
 
 # --------------------------------------------------------------------------- generation
@@ -336,13 +339,17 @@ def load_or_generate(
     model: SceneModel, name: str, *, seed: int = 0, n_per_zeta: int = 125, procedure: str = "paths",
     folder: str | Path | None = None, progress: bool = True,
 ) -> GoalSet:
-    """Goal set ``name`` from the cache folder, generated (and saved) on first use."""
+    """Goal set ``name``: the shipped file (:data:`SHIPPED`) when one matches the scene, the settings and the
+    simulator version, else from the cache folder, generated (and saved) on first use."""
+    shipped = SHIPPED / file_name(name, model, seed, n_per_zeta, procedure)
+    if folder is None and shipped.is_file():
+        return load(shipped, model)
     path = set_path(name, model, seed, n_per_zeta, procedure, folder)
     if path.is_file():
         return load(path, model)
     t0 = time.perf_counter()
     goals = generate(model, name, n_per_zeta=n_per_zeta, seed=seed, procedure=procedure, progress=progress)
-    meta = {"name": name, "seed": seed, "n_per_zeta": n_per_zeta, "procedure": procedure,
+    meta = {"name": name, "seed": seed, "n_per_zeta": n_per_zeta, "procedure": procedure, "sim_version": SIM_VERSION,
             "params": dataclasses.asdict(model.params), "seconds": time.perf_counter() - t0}
     save(path, goals, model, meta)
     return goals
@@ -353,7 +360,8 @@ def main(argv: list[str] | None = None) -> None:
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="generate goal sets into the cache folder (or --out)")
     g.add_argument("sets", nargs="*", default=list(SETS), help=f"sets to make (default all: {list(SETS)})")
-    g.add_argument("--n-per-zeta", type=int, default=125)
+    g.add_argument("--n-per-zeta", type=int, default=125,
+                   help=f"goals per orientation (default 125; {VAL_N_PER_ZETA} for val)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--procedure", choices=["paths", "sequential"], default="paths")
     g.add_argument("--out", help="folder for the files (default: $MJX_DLO_CACHE/goals)")
@@ -361,9 +369,10 @@ def main(argv: list[str] | None = None) -> None:
     model = sim.load()
     for name in args.sets:
         t0 = time.perf_counter()
-        goals = load_or_generate(model, name, seed=args.seed, n_per_zeta=args.n_per_zeta,
-                                 procedure=args.procedure, folder=args.out)
-        where = set_path(name, model, args.seed, args.n_per_zeta, args.procedure, args.out)
+        n = VAL_N_PER_ZETA if name == "val" and args.n_per_zeta == 125 else args.n_per_zeta
+        goals = load_or_generate(model, name, seed=args.seed, n_per_zeta=n, procedure=args.procedure,
+                                 folder=args.out)
+        where = set_path(name, model, args.seed, n, args.procedure, args.out)
         print(f"{name}: {len(goals)} goals in {time.perf_counter() - t0:.0f} s -> {where}")
 
 

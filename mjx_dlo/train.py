@@ -60,7 +60,8 @@ class TrainConfig:
 
     mode: str = "position"  # environment / agent: position (Agent_p), orientation (Agent_o), ac3, ac6
     reward: str = "max"  # reward metric: max, mean, sum, dtw (mjx_dlo.rewards)
-    goals: str | None = None  # goal set name or .npz path; None: seen (seen_flat for ac3 / ac6)
+    goals: str | None = None  # goal set name or .npz path; None: seen
+    box: str | None = None  # pose-box rule (mjx_dlo.boxes.BOX_RULES); None: the mode's default (mjx_dlo.make)
     n_per_zeta: int = 125  # goal-set size per orientation when the set is generated (8 orientations)
     goal_folder: str | None = None  # where goal sets are cached; None: $MJX_DLO_CACHE/goals
     delta: float | None = None  # success threshold; None: 0.05 m (3 degrees in orientation mode)
@@ -146,7 +147,7 @@ def make_env(cfg: TrainConfig, model=None, progress: bool = True):
         raise ValueError(f"unknown agent {cfg.mode!r}; choose from {MODES}")
     return make(cfg.mode, reward=cfg.reward, goals=cfg.goals, delta=cfg.delta, episode_length=cfg.episode_length,
                 one_shot=cfg.one_shot, model=model, n_per_zeta=cfg.n_per_zeta, goal_folder=cfg.goal_folder,
-                progress=progress)
+                progress=progress, box=cfg.box)
 
 
 def chunk_length(episode_length: int, log_every: int) -> int:

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import functools
-import inspect
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import mjx_dlo
+from mjx_dlo import boxes, goals, rewards, sim
 from mjx_dlo import env as env_lib
-from mjx_dlo import goals, rewards, sim
 
 
 @pytest.fixture(scope="session")
@@ -165,6 +162,28 @@ def test_commands_are_clipped_to_the_pose_box(envs):
     assert float(s.sim.tcp_pos[2]) <= 0.521 + 1e-6
 
 
+def test_ac_pose_box_cuts_no_goal_out(model, seen, envs):
+    """AC3 / AC6 on the MultiAC6 goals (the paper's protocol) clip commands to the union of the pose boxes,
+    which holds every goal's TCP; on the zeta = 0 goals they keep the authors' flat box; an unknown rule is an
+    error."""
+    env = mjx_dlo.make("ac3", goals=seen, model=model)
+    assert env.box == "union" and envs["ac3"].box == "flat"
+    np.testing.assert_allclose(envs["ac3"].pose_box[0], boxes.FLAT_POSE_BOX)
+    lo, hi = env.pose_box[0]
+    tcp = np.asarray(seen.tcp_pos)
+    assert np.all(tcp >= lo - 1e-9) and np.all(tcp <= hi + 1e-9)
+    flat = boxes.FLAT_POSE_BOX
+    assert np.any((tcp < flat[0]) | (tcp > flat[1]))  # the flat box would cut some of these goals out
+    for z in boxes.ZETAS:  # the union holds every orientation's box
+        b = boxes.pose_box(z)
+        assert np.all(b[0] >= lo) and np.all(b[1] <= hi)
+    far = jnp.array([1.0, 1.0, -1.0])  # a command far outside: clipped onto the union's corner
+    target, _ = env.command(jnp.array([0.6, 0.45, 0.25]), jnp.zeros(3), far, jnp.int32(0))
+    np.testing.assert_allclose(np.asarray(target), [min(0.645, hi[0]), min(0.495, hi[1]), max(0.205, lo[2])])
+    with pytest.raises(ValueError, match="pose-box rule"):
+        mjx_dlo.make("ac3", goals=seen, model=model, box="nowhere")
+
+
 def test_orientation_agent_definitions(envs):
     env = envs["orientation"]
     s = env.reset_to(0)
@@ -211,22 +230,12 @@ def test_bad_input(model, seen, envs, tmp_path):
         goals.goal_set(np.zeros((3, 4)))
 
 
-def test_goal_cache_names_the_control_step(model, monkeypatch, tmp_path):
-    """A cached goal set is named by the control step's result-changing defaults: a set made by another
-    version of the control step is not reused, while how the batch is run (chunk, devices) does not count."""
+def test_goal_cache_names_the_simulator_version(model, monkeypatch, tmp_path):
+    """A cached goal set is named by the simulator version (mjx_dlo.version.SIM_VERSION): a set made by
+    another version is not reused, and a file of another version is refused with the way to regenerate."""
     path = goals.set_path("seen", model, 0, 7, "paths", tmp_path)
-    real = sim.move_tcp_batch
-
-    def with_defaults(**defaults):  # sim.move_tcp_batch with other defaults, as a later version might have
-        sig = inspect.signature(real)
-        fn = functools.partial(real)
-        fn.__signature__ = sig.replace(parameters=[p.replace(default=defaults.get(p.name, p.default))
-                                                   for p in sig.parameters.values()])
-        return fn
-
-    monkeypatch.setattr(sim, "move_tcp_batch", with_defaults(chunk=16, inner=2))
-    assert goals.set_path("seen", model, 0, 7, "paths", tmp_path) == path
-    monkeypatch.setattr(sim, "move_tcp_batch", with_defaults(xtol_path=1e-5))
+    assert f"-sim{goals.SIM_VERSION}-" in path.name
+    monkeypatch.setattr(goals, "SIM_VERSION", goals.SIM_VERSION + 1)
     assert goals.set_path("seen", model, 0, 7, "paths", tmp_path) != path
 
 

@@ -112,7 +112,7 @@ def test_runs_are_found_by_saved_config(tmp_path):
         runs.locate(["position:max", "position:dtw", "orientation"], {}, tmp_path)
     msg = str(e.value)
     assert "python train.py agent=position reward=dtw" in msg
-    assert "python train.py agent=orientation one_shot=true" in msg
+    assert "python train.py agent=orientation\n" in msg + "\n"
     assert e.value.slots == ["position:dtw", "orientation"]
     assert runs.locate(["position"], {"position:max": old}, tmp_path) == {"position:max": old}
     with pytest.raises(ValueError, match="unknown run slot"):
@@ -127,7 +127,7 @@ def test_runs_are_found_by_saved_config(tmp_path):
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory, model):
     """Tiny goal sets (8 goals each: random shapes near the bar at rest, one per orientation) in a temporary
-    cache, and tiny agents trained for a few steps: Agent_p (position) and a one-shot Agent_o."""
+    cache, and tiny agents trained for a few steps: Agent_p (position) and the paper's stepped Agent_o."""
     root = tmp_path_factory.mktemp("eval")
     cache = root / "cache"
     rng = np.random.default_rng(0)
@@ -137,11 +137,12 @@ def workspace(tmp_path_factory, model):
         goals.save(goals.set_path(name, model, 0, 1, "paths", cache / "goals"), goals.goal_set(pts, boxes.ZETAS),
                    model, {"test": True})
     seen = goals.load(goals.set_path("seen", model, 0, 1, "paths", cache / "goals"), model)
-    for mode in ("orientation", "position"):
-        env = mjx_dlo.make(mode, goals=seen, model=model, one_shot=mode == "orientation", episode_length=2)
+    for mode, one_shot in (("orientation", False), ("orientation", True), ("position", False)):
+        env = mjx_dlo.make(mode, goals=seen, model=model, episode_length=2, one_shot=one_shot)
         cfg = T.TrainConfig(mode=mode, num_envs=2, episodes=2, batch_size=4, hidden=(16, 16), log_every=2,
-                            checkpoint_every=0, one_shot=mode == "orientation", n_per_zeta=1)
-        T.train(cfg, env, out=root / "outputs" / mode / "20260101-000000-s0", log=lambda *_: None)
+                            checkpoint_every=0, n_per_zeta=1, one_shot=one_shot)
+        T.train(cfg, env, out=root / "outputs" / mode / f"20260101-000000-s0{'-1shot' * one_shot}",
+                log=lambda *_: None)
     return root
 
 
@@ -160,7 +161,7 @@ def test_compare_end_to_end(workspace, monkeypatch, capsys):
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out
     assert "Table II" in printed and "Table III" in printed
-    for name in ("compare", "orientation"):
+    for name in ("compare", "orientation", "orientation-stepped"):
         for ext in ("csv", "md", "png"):
             assert (out / f"{name}.{ext}").stat().st_size > 0, (name, ext)
     rows = read_csv(out / "compare.csv")
@@ -231,7 +232,7 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     for cmd in ("python train.py agent=ac6", "python train.py agent=position\n",
-                "python train.py agent=orientation one_shot=true", "--train-missing"):
+                "python train.py agent=orientation\n", "--train-missing"):
         assert cmd in r.stderr, r.stderr
 
 

@@ -68,15 +68,18 @@ def test_position_agent_tiny_run(tmp_path, cli_env):
 
 
 def test_budget_groups_compose():
-    """``budget=30min`` sets the measured recipe over the agent's defaults; command-line keys still win."""
+    """``budget=fast`` sets the CPU recipe over the agent's defaults with the paper's transition budget (32 x 100
+    x 300 = 240 x 40 x 100 = 960,000 transitions); command-line keys still win."""
     from hydra import compose, initialize_config_dir
 
     import train  # noqa: F401  (registers the structured schema)
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         paper = compose("config", overrides=["agent=position"])
-        fast = compose("config", overrides=["agent=position", "budget=30min"])
-        mine = compose("config", overrides=["agent=ac6", "budget=30min", "num_envs=64", "minutes=5"])
+        fast = compose("config", overrides=["agent=position", "budget=fast"])
+        mine = compose("config", overrides=["agent=ac6", "budget=fast", "num_envs=64", "minutes=5"])
+    transitions = lambda c: c.num_envs * c.episodes * c.episode_length  # noqa: E731
     assert (paper.episode_length, paper.episodes, paper.updates_per_step, paper.minutes) == (300, 100, 1, None)
-    assert (fast.num_envs, fast.episode_length, fast.updates_per_step, fast.minutes) == (256, 100, 32, 30)
+    assert (fast.num_envs, fast.episode_length, fast.updates_per_step, fast.minutes) == (240, 100, 32, None)
+    assert transitions(paper) == transitions(fast) == 960_000
     assert (mine.mode, mine.num_envs, mine.minutes, mine.updates_per_step) == ("ac6", 64, 5, 32)

@@ -1,5 +1,7 @@
 # @package _global_
-# AC3: single agent, 3-D translation, gripper pointing down, the zeta = 0 goal sets (seen_flat).
+# AC3: single agent, 3-D translation; starts pointing down. Trained on the seen set
+# (the MultiAC6 goals) in the union of the pose boxes (box: union); goals=seen_flat gives the authors' zeta = 0
+# protocol (box: flat).
 mode: ac3
 episodes: 100
 episode_length: 300

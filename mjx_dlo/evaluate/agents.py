@@ -3,9 +3,9 @@
     suite = Suite(sim.load(), n_per_zeta=125)                       # the test sets of one scene
     eps = run_agent("multiac6", trained, suite, ("seen", "unseen", "large"))   # set -> Episodes
 
-- ``multiac6``: Agent_o (the orientation policy) is queried from the goal's observation: once when it was
-  trained one-shot (the authors' zeta_out = a), else stepped until done (3 degrees) or its episode length (the
-  paper's angular-velocity agent). The gripper is turned at home to R_x(pi) R_euler(theta_o), the bar settles,
+- ``multiac6``: the paper's Agent_o (angular velocity) is stepped from the goal's observation until done (3
+  degrees) or its episode length; ``multiac6-oneshot``: the authors' one-shot Agent_o (zeta_out = a) is queried
+  once. The gripper is turned at home to R_x(pi) R_euler(theta_o), the bar settles,
   then Agent_p runs up to 30 steps keeping that orientation.
 - ``multiac6*``: Agent_p started at the goal's exact zeta (the ``position`` environment's own start).
 - ``ac3`` / ``ac6``: one agent, gripper starting pointing down, on the same three test sets as MultiAC6 (the
@@ -26,9 +26,11 @@ from mjx_dlo.evaluate import metrics
 from mjx_dlo.evaluate.episodes import Episodes, concat_goals, run_episodes, subsample
 from mjx_dlo.scene import SceneModel
 
-AGENTS = ("ac3", "ac6", "multiac6", "multiac6*")
-#: The trained policies (run "slots") each agent needs: position:<reward> is Agent_p trained with that reward.
-NEEDS = {"ac3": ("ac3",), "ac6": ("ac6",), "multiac6": ("position:max", "orientation"), "multiac6*": ("position:max",)}
+AGENTS = ("ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*")
+#: The trained policies (run "slots") each agent needs: position:<reward> is Agent_p trained with that reward;
+#: orientation the paper's stepped Agent_o, orientation:one_shot the authors' one-shot one.
+NEEDS = {"ac3": ("ac3",), "ac6": ("ac6",), "multiac6": ("position:max", "orientation"),
+         "multiac6-oneshot": ("position:max", "orientation:one_shot"), "multiac6*": ("position:max",)}
 SET_NAMES = ("seen", "unseen", "large")
 BACKENDS = ("jax", "mujoco")
 
@@ -204,19 +206,31 @@ def run_agent(agent: str, trained: dict[str, Trained], suite: Suite, sets=None, 
     else:
         t = trained[position_slot]
         env = suite.env("position", t.reward)
-        if agent == "multiac6":
-            o = trained["orientation"]
+        if agent in ("multiac6", "multiac6-oneshot"):
+            o = trained[need[1]]
             env_o = suite.env("orientation", one_shot=bool(o.config.get("one_shot", False)))
             theta, _ = agent_o_angles(env_o, o.policy, idx, opts)
         elif theta_fn is not None:
             theta = np.asarray(theta_fn(np.asarray(env.goals.zeta)[idx]), np.float64)
     ep = _run(env, t.policy, idx, opts, suite, theta, keep, f"{agent} ({opts.backend})")
+    ep = dataclasses.replace(ep, task=zeta_tasks(np.asarray(env.goals.zeta)[idx]))
     out, start = {}, 0
     for s in sets:
         n = len(index[s])
         out[s] = ep.take(np.arange(start, start + n))
         start += n
     return out
+
+
+def zeta_tasks(zeta: np.ndarray) -> np.ndarray:
+    """(N,) int the orientation of each goal, ``zeta`` (N, 2) rad, as an index into :data:`mjx_dlo.boxes.ZETAS`
+    (zeta = 0: 0), the tasks of the seed statistics."""
+    from mjx_dlo import boxes
+
+    z = np.round(np.asarray(zeta, np.float64), 6)
+    known = np.round(boxes.ZETAS, 6)
+    hit = np.all(z[:, None, :] == known[None], axis=-1)
+    return np.where(hit.any(axis=1), hit.argmax(axis=1), 0).astype(np.int64)
 
 
 def perturbed_zeta(error_rad: float, seed: int = 0):

@@ -16,7 +16,8 @@ from mjx_dlo.evaluate import agents as agents_lib
 from mjx_dlo.evaluate import runs as runs_lib
 
 EXAMPLES = """examples:
-  python eval.py --compare ac3 ac6 multiac6 multiac6*      # Table II (newest runs in outputs/<agent>/)
+  python eval.py --compare ac3 ac6 multiac6 'multiac6*'    # Table II from the shipped agents, every seed
+  python eval.py --compare multiac6 --outputs outputs      # the newest of your own runs in outputs/<agent>/
   python eval.py --rewards max mean sum dtw                # Table I: Agent_p trained with each reward
   python eval.py --orientation                             # Table III: Agent_o alone
   python eval.py --robustness                              # MultiAC6 on the paper's bar variants, zeta error
@@ -39,9 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="MultiAC6 on the paper's bar variants without retraining; SR against the zeta error")
     runs = ap.add_argument_group("trained runs")
     runs.add_argument("--runs", nargs="+", metavar="SLOT=PATH", default=[],
-                      help="use these runs: slots position[:REWARD], orientation, ac3, ac6 (default: the newest "
-                           "matching run folder with a checkpoint under --outputs)")
-    runs.add_argument("--outputs", default="outputs", help="where run folders are looked for (default outputs)")
+                      help="use these runs: slots position[:REWARD], orientation[:one_shot], ac3, ac6 (one seed; "
+                           "default: the agents that ship with mjx_dlo, every shipped seed)")
+    runs.add_argument("--outputs", help="use the newest matching run folders under this folder (e.g. outputs) "
+                                        "instead of the shipped agents")
+    runs.add_argument("--seeds", nargs="+", type=int, help="shipped seeds to evaluate (default all)")
+    runs.add_argument("--artifacts", help="folder of shipped agents (default the package's mjx_dlo/pretrained)")
     runs.add_argument("--train-missing", action="store_true", help="train missing runs with python train.py first")
     runs.add_argument("--train-args", default="", help="extra train.py overrides for --train-missing, e.g. "
                                                        "'num_envs=64 episodes=20'")
@@ -84,7 +88,7 @@ def needed_slots(args) -> list[str]:
         slots += agents_lib.NEEDS[a]
     slots += [f"position:{r}" for r in args.rewards or []]
     if args.orientation:
-        slots.append("orientation")
+        slots += ["orientation:one_shot", "orientation"]
     if args.robustness:
         slots += agents_lib.NEEDS["multiac6"]
     return list(dict.fromkeys(slots))
@@ -105,6 +109,8 @@ def check_args(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--n-per-zeta, --robust-n-per-zeta, --steps, --batch and --chunk must be positive")
     if min(args.deltas) <= 0:
         ap.error("--deltas must be positive (cm)")
+    if args.train_missing and not args.outputs:
+        ap.error("--train-missing trains into --outputs: pass --outputs DIR too")
 
 
 def enable_compile_cache() -> None:
@@ -120,7 +126,7 @@ def enable_compile_cache() -> None:
 class Run:
     """One ``eval.py`` invocation: the loaded runs, the scene's test suite, the tables made."""
 
-    def __init__(self, args, argv: list[str]):
+    def __init__(self, args, argv: list[str], model=None):
         from mjx_dlo import sim
 
         self.args, self.argv = args, argv
@@ -128,12 +134,12 @@ class Run:
         self.progress = not args.no_progress
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         self.out = Path(args.out) if args.out else Path("outputs") / "eval" / stamp
-        self.trained: dict = {}
+        self.trained: dict[str, dict] = {}  # slot -> {seed: Trained}
         self.tables: list = []
         self.pictures: dict = {}
         self.notes: list[str] = []
         self.chained: list = []
-        self.model = sim.load()
+        self.model = model if model is not None else sim.load()
         self.suite = self._suite(self.model, args.n_per_zeta, args.sets)
         self.opts = {b: agents_lib.Options(steps=args.steps, stop=min(args.deltas) / 100.0, backend=b,
                                            mujoco_timestep=args.mujoco_timestep, ac_sets=args.ac_sets,
@@ -154,16 +160,18 @@ class Run:
 
         results = {}
         # the pictures show one episode of the first of these agents evaluated on the JAX engine
-        shown = next(a for a in ("multiac6", "multiac6*", "ac6", "ac3") if a in self.args.compare)
+        shown = next(a for a in (*agents_lib.AGENTS[2:], "ac6", "ac3") if a in self.args.compare)
         for agent in self.args.compare:
             for b, opts in self.opts.items():
-                keep = agent == shown and b == "jax" and not self.args.no_pictures
-                eps = agents_lib.run_agent(agent, self.trained, self.suite, opts=opts, keep_first=keep)
-                results[(agent, b)] = eps
-                if keep:
-                    self._keep_picture(agent, eps)
-                if agent == "multiac6" and b == "jax":
-                    self.chained += list(eps.values())
+                for k, trained in enumerate(self.sets(agents_lib.NEEDS[agent])):
+                    keep = agent == shown and b == "jax" and k == 0 and not self.args.no_pictures
+                    eps = agents_lib.run_agent(agent, trained, self.suite, opts=opts, keep_first=keep)
+                    for s, ep in eps.items():
+                        results.setdefault((agent, b), {}).setdefault(s, []).append(ep)
+                    if keep:
+                        self._keep_picture(agent, eps)
+                    if agent == "multiac6" and b == "jax":
+                        self.chained += list(eps.values())
         notes = [self._subsample_note(self.suite)]
         if "mujoco" in self.opts:
             notes.append(f"mujoco: MuJoCo's C engine (timestep {self.args.mujoco_timestep:g} s, settled until the "
@@ -176,29 +184,41 @@ class Run:
         from mjx_dlo.evaluate import tables
 
         opts = self.opts.get("jax") or next(iter(self.opts.values()))
-        results = {r: agents_lib.run_agent("multiac6*", self.trained, self.suite, opts=opts,
-                                           position_slot=f"position:{r}") for r in self.args.rewards}
+        results = {}
+        for r in self.args.rewards:
+            for trained in self.sets([f"position:{r}"]):
+                eps = agents_lib.run_agent("multiac6*", trained, self.suite, opts=opts, position_slot=f"position:{r}")
+                for s, ep in eps.items():
+                    results.setdefault(r, {}).setdefault(s, []).append(ep)
         t = tables.rewards_table(results, self.args.deltas, self.args.success, [self._subsample_note(self.suite)])
         self._emit(t, lambda p: tables.sr_bars(t.rows, tables.reward_label, lambda r: r["reward"], p, t.title))
 
     def orientation(self) -> None:
+        """Table III for each Agent_o: the authors' one-shot one (their Table III) after 1 and 3 queries, and
+        the paper's stepped one after 1, 3 and its episode length of steps."""
         from mjx_dlo.evaluate import paper, tables
         from mjx_dlo.evaluate.episodes import run_episodes
 
-        o = self.trained["orientation"]
-        one_shot = bool(o.config.get("one_shot", False))
-        env = self.suite.env("orientation", one_shot=one_shot)
         _, index = self.suite.goals("zeta")
         idx = np.concatenate([index[s] for s in self.suite.sets])
-        ep = run_episodes(env, o.policy.networks.act, o.policy.params, idx, steps=max(paper.ORIENTATION_STEPS),
-                          stop=float(np.deg2rad(min(paper.ORIENTATION_DEGREES))), batch=self.args.batch,
-                          progress=self.progress, desc="Agent_o")
-        eps, start = {}, 0
-        for s in self.suite.sets:
-            eps[s] = ep.take(np.arange(start, start + len(index[s])))
-            start += len(index[s])
-        t = tables.orientation_table(eps, one_shot, [self._subsample_note(self.suite, episodes=False)])
-        self._emit(t, lambda p: tables.orientation_bars(t.rows, p))
+        for slot in ("orientation:one_shot", "orientation"):
+            if slot not in self.trained:
+                continue
+            one_shot = runs_lib.one_shot(slot)
+            env = self.suite.env("orientation", one_shot=one_shot)
+            steps = paper.ORIENTATION_STEPS + (() if one_shot else (int(env.episode_length),))
+            eps: dict = {}
+            for trained in self.sets([slot]):
+                o = trained[slot]
+                ep = run_episodes(env, o.policy.networks.act, o.policy.params, idx, steps=max(steps),
+                                  stop=float(np.deg2rad(min(paper.ORIENTATION_DEGREES))), batch=self.args.batch,
+                                  progress=self.progress, desc="Agent_o")
+                start = 0
+                for s in self.suite.sets:
+                    eps.setdefault(s, []).append(ep.take(np.arange(start, start + len(index[s]))))
+                    start += len(index[s])
+            t = tables.orientation_table(eps, one_shot, [self._subsample_note(self.suite, episodes=False)], steps)
+            self._emit(t, lambda p, t=t, steps=steps: tables.orientation_bars(t.rows, p, steps))
 
     def robustness(self) -> None:
         from mjx_dlo.evaluate import robustness, tables
@@ -211,9 +231,10 @@ class Run:
             self.log(f"robustness: bar {v.key} ({v.young_mpa:g} MPa, {v.length:g} m, width {100 * v.width:.2f} cm)")
             model = self.model if v is robustness.TRAINING_BAR else v.model()
             suite = self._suite(model, a.robust_n_per_zeta, (a.robust_set,))
-            eps = agents_lib.run_agent("multiac6", self.trained, suite, opts=opts)[a.robust_set]
+            eps = [agents_lib.run_agent("multiac6", t, suite, opts=opts)[a.robust_set]
+                   for t in self.sets(agents_lib.NEEDS["multiac6"])]
             if v is robustness.TRAINING_BAR:
-                self.chained.append(eps)
+                self.chained += eps
                 trained_bar = suite
             results.append((v.fields(), eps))
         notes = [f"{a.robust_set} goals, {a.robust_n_per_zeta} per orientation, generated on each bar"
@@ -225,11 +246,24 @@ class Run:
         # success rate against the error of zeta (the paper's last figure), on the training bar's robustness goals
         sweep = []
         for err in a.zeta_errors:
-            eps = agents_lib.run_agent("multiac6*", self.trained, trained_bar, opts=opts,
-                                       theta_fn=agents_lib.perturbed_zeta(float(np.deg2rad(err)), seed=a.goal_seed))
-            sweep.append((err, eps[a.robust_set]))
+            eps = [agents_lib.run_agent("multiac6*", t, trained_bar, opts=opts,
+                                        theta_fn=agents_lib.perturbed_zeta(float(np.deg2rad(err)), seed=a.goal_seed))
+                   [a.robust_set] for t in self.sets(agents_lib.NEEDS["multiac6*"])]
+            sweep.append((err, eps))
         z = tables.zeta_error_table(sweep, self.chained, delta, a.success, notes=[self._subsample_note(trained_bar)])
         self._emit(z, lambda p: tables.zeta_error_plot(z.rows, p))
+
+    def sets(self, slots) -> list[dict]:
+        """One {slot: Trained} per seed that all of ``slots`` have (:func:`seed_sets`)."""
+        return seed_sets(self.trained, slots)
+
+    def claims(self) -> None:
+        """The paper's claims judged on the tables made (:mod:`mjx_dlo.evaluate.claims`)."""
+        from mjx_dlo.evaluate import claims
+
+        made = {t.name: t for t in self.tables}
+        if {"compare", "rewards", "orientation"} & set(made):
+            self._emit(claims.claims_table(made), None)
 
     # ------------------------------------------------------------------ output
     def _subsample_note(self, suite, episodes: bool = True) -> str:
@@ -306,7 +340,7 @@ class Run:
         from mjx_dlo.evaluate import report
 
         path = Path(path)
-        runs = [t.describe() for t in self.trained.values()]
+        runs = [t.describe() for by_seed in self.trained.values() for t in by_seed.values()]
         sections = {}
         for t in self.tables:
             figs = {t.title: t.files.get("png")}
@@ -319,6 +353,47 @@ class Run:
         return report.update(path, sections)
 
 
+def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[str, dict]:
+    """The trained policies to evaluate: slot -> {seed: Trained} (seed None for a run given by path).
+
+    ``--outputs DIR``: the newest matching run of each slot under DIR (``--train-missing`` trains the missing
+    ones). Otherwise the shipped agents (:mod:`mjx_dlo.artifacts`), every shipped seed (or ``--seeds``); a slot
+    given with ``--runs`` replaces the shipped one.
+    """
+    from mjx_dlo import artifacts
+
+    if args.outputs:
+        train_args = shlex.split(args.train_args)
+        try:
+            paths = runs_lib.locate(slots, given, args.outputs, train_args)
+        except runs_lib.MissingRun as e:
+            if not args.train_missing:
+                raise
+            runs_lib.train_missing(e.slots, args.outputs, train_args)
+            paths = runs_lib.locate(slots, given, args.outputs, train_args)
+        return {s: {None: runs_lib.load(s, p)} for s, p in paths.items()}
+    root = Path(args.artifacts) if args.artifacts else artifacts.ROOT
+    out = {s: {None: runs_lib.load(s, p)} for s, p in given.items()}
+    for slot in (s for s in slots if s not in given):
+        have = artifacts.shipped_seeds(slot, root)
+        seeds = have if not args.seeds else [k for k in args.seeds if k in have]
+        if not seeds:
+            ships = ", ".join(f"{s} seeds {artifacts.shipped_seeds(s, root)}" for s in artifacts.shipped_slots(root))
+            raise artifacts.ArtifactError(
+                f"no shipped agent {slot}" + (f" with seeds {args.seeds}" if args.seeds else "") + f" in {root} "
+                f"(shipped: {ships or 'none'}); train it with {artifacts.REBUILD} --agents {slot}, or pass "
+                f"--runs {slot}=PATH / --outputs DIR")
+        out[slot] = {k: runs_lib.load(slot, artifacts.agent(slot, k, root, scene_hash=scene_hash)) for k in seeds}
+    return out
+
+
+def seed_sets(trained: dict[str, dict], slots) -> list[dict]:
+    """One {slot: Trained} per seed that every slot of ``slots`` has (a run given by path joins every seed)."""
+    seeded = [set(trained[s]) for s in slots if None not in trained[s]]
+    seeds = sorted(set.intersection(*seeded)) if seeded else [None]
+    return [{s: trained[s][None if None in trained[s] else k] for s in slots} for k in seeds]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the evaluation CLI; returns the exit status (0 ok, 2 bad input / missing or corrupt run)."""
     from mjx_dlo.ddpg import CheckpointError
@@ -328,27 +403,23 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     check_args(ap, args)
     try:
+        from mjx_dlo import artifacts, sim
         from mjx_dlo.evaluate import robustness
 
         if args.robustness:
             robustness.select(args.variants)
         slots = needed_slots(args)
         given = runs_lib.parse_runs(args.runs)
-        train_args = shlex.split(args.train_args)
-        try:
-            paths = runs_lib.locate(slots, given, args.outputs, train_args)
-        except runs_lib.MissingRun as e:
-            if not args.train_missing:
-                raise
-            runs_lib.train_missing(e.slots, args.outputs, train_args)
-            paths = runs_lib.locate(slots, given, args.outputs, train_args)
-        trained = {s: runs_lib.load(s, p) for s, p in paths.items()}
-    except (runs_lib.MissingRun, CheckpointError, FileNotFoundError, ValueError, RuntimeError) as e:
+        model = sim.load()
+        trained = load_trained(args, slots, given, model.scene_hash)
+    except (runs_lib.MissingRun, CheckpointError, artifacts.ArtifactError, FileNotFoundError, ValueError,
+            RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    for t in trained.values():
-        print(t.describe())
-    run = Run(args, argv)
+    for by_seed in trained.values():
+        for k, t in by_seed.items():
+            print(("" if k is None else f"[seed {k}] ") + t.describe())
+    run = Run(args, argv, model)
     run.trained = trained
     if args.compare:
         run.compare()
@@ -358,6 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         run.orientation()
     if args.robustness:
         run.robustness()
+    run.claims()
     if not args.no_pictures:
         run.write_pictures()
     if args.report:

@@ -41,6 +41,8 @@ class Episodes:
         time axis, up to the stop), for the episodes asked for with ``keep``.
       zeta_error: (N,) ||start angles - the goal's zeta||, rad (MultiAC6: Agent_o's error); None in orientation
         mode.
+      task: (N,) int the orientation of each goal (an index into its set's distinct zetas): the tasks of the
+        seed statistics (:mod:`mjx_dlo.evaluate.stats`); None when unknown (one task).
     """
 
     goal_index: np.ndarray
@@ -51,6 +53,7 @@ class Episodes:
     diverged: np.ndarray
     states: dict = dataclasses.field(default_factory=dict)
     zeta_error: np.ndarray | None = None
+    task: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.goal_index)
@@ -80,17 +83,24 @@ class Episodes:
         mine = set(self.goal_index[rows].tolist())
         keep = {int(g): s for g, s in self.states.items() if int(g) in mine}
         ze = None if self.zeta_error is None else self.zeta_error[rows]
+        task = None if self.task is None else self.task[rows]
         return Episodes(self.goal_index[rows], self.metric[rows], self.max_error[rows], self.theta[rows],
-                        self.rejected[rows], self.diverged[rows], keep, ze)
+                        self.rejected[rows], self.diverged[rows], keep, ze, task)
+
+    def tasks(self) -> np.ndarray:
+        """(N,) int the task of each episode (all 0 when :attr:`task` is unknown)."""
+        return np.zeros(len(self), np.int64) if self.task is None else np.asarray(self.task, np.int64)
 
 
 def concat(parts: list[Episodes]) -> Episodes:
     """One record of several (same T)."""
     ze = [p.zeta_error for p in parts]
+    task = [p.task for p in parts]
     return Episodes(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                       ("goal_index", "metric", "max_error", "theta", "rejected", "diverged")),
                     states={k: v for p in parts for k, v in p.states.items()},
-                    zeta_error=None if any(z is None for z in ze) else np.concatenate(ze))
+                    zeta_error=None if any(z is None for z in ze) else np.concatenate(ze),
+                    task=None if any(t is None for t in task) else np.concatenate(task))
 
 
 def concat_goals(sets: list[GoalSet]) -> GoalSet:

@@ -39,8 +39,10 @@ def section(name: str, body: str, command: str, runs: list[str], figures: dict[s
     """A report section: command, date, machine, runs, the table text and its figures (copied next to the
     report, into ``figures/eval/``)."""
     fig_dir = report.parent / "figures" / "eval"
+    from mjx_dlo.version import SIM_VERSION
+
     lines = [f"<!-- eval:{name} -->", "", f"Command: `{command}`  ",
-             f"Run: {datetime.datetime.now():%Y-%m-%d %H:%M}, {machine()}.", ""]
+             f"Run: {datetime.datetime.now():%Y-%m-%d %H:%M}, {machine()}; simulator version {SIM_VERSION}.", ""]
     if runs:
         lines += ["Runs evaluated:", *[f"- {r}" for r in runs], ""]
     lines.append(body.rstrip())

@@ -1,11 +1,13 @@
-"""Which trained runs the evaluation uses: given ones (``--runs slot=PATH``) or the newest in ``outputs/``.
+"""Which trained runs the evaluation uses: given ones (``--runs slot=PATH``), the newest in a folder of runs
+(``--outputs``), or the shipped agents (:mod:`mjx_dlo.artifacts`, the default of ``eval.py``).
 
 A slot is a trained policy an agent needs (:data:`mjx_dlo.evaluate.agents.NEEDS`): ``position:<reward>``
-(Agent_p trained with that reward; ``position`` means ``position:max``), ``orientation`` (Agent_o), ``ac3``,
-``ac6``. By default a slot gets the newest run folder ``<root>/<mode>/*`` holding a checkpoint whose saved
-config matches it (mode, and reward for ``position:<reward>``; ``ac3`` / ``ac6`` take the reward ``max`` too, as
-the paper trained them). A missing one raises :class:`MissingRun` naming the ``python train.py`` command that
-makes it; :func:`train_missing` runs that command.
+(Agent_p trained with that reward; ``position`` means ``position:max``), ``orientation`` (the paper's Agent_o,
+angular velocity stepped), ``orientation:one_shot`` (the authors' one-shot Agent_o), ``ac3``, ``ac6``. In a
+folder of runs a slot gets the newest run folder ``<root>/<mode>/*`` holding a checkpoint whose saved config
+matches it (mode; reward for ``position:<reward>``, one_shot for Agent_o; ``ac3`` / ``ac6`` take the reward
+``max`` too, as the paper trained them). A missing one raises :class:`MissingRun` naming the
+``python train.py`` command that makes it; :func:`train_missing` runs that command.
 """
 
 from __future__ import annotations
@@ -38,9 +40,11 @@ class MissingRun(LookupError):
 def check_slot(slot: str) -> str:
     """The canonical slot name (``position`` -> ``position:max``); ValueError for an unknown one."""
     mode, _, reward = slot.partition(":")
+    if mode == "orientation" and reward in ("", "one_shot"):
+        return slot
     if mode not in TRAIN_MODES or (reward and mode != "position"):
         raise ValueError(f"unknown run slot {slot!r}; choose from position[:<reward>] ({', '.join(rewards.NAMES)}), "
-                         f"orientation, ac3, ac6")
+                         f"orientation, orientation:one_shot, ac3, ac6")
     if mode == "position":
         reward = reward or "max"
         rewards.check(reward)
@@ -51,7 +55,14 @@ def check_slot(slot: str) -> str:
 def slot_mode(slot: str) -> tuple[str, str | None]:
     """(training mode, required reward or None) of a slot."""
     mode, _, reward = check_slot(slot).partition(":")
+    if mode == "orientation":
+        return mode, None
     return mode, (reward or ("max" if mode in ("ac3", "ac6") else None))
+
+
+def one_shot(slot: str) -> bool:
+    """Whether the slot is the authors' one-shot Agent_o."""
+    return check_slot(slot) == "orientation:one_shot"
 
 
 def train_command(slot: str, extra: list[str] = ()) -> list[str]:
@@ -60,7 +71,7 @@ def train_command(slot: str, extra: list[str] = ()) -> list[str]:
     cmd = ["python", "train.py", f"agent={mode}"]
     if reward not in (None, "max"):
         cmd.append(f"reward={reward}")
-    if mode == "orientation":
+    if one_shot(slot):
         cmd.append("one_shot=true")  # the authors' Agent_o, queried once when chaining MultiAC6
     return cmd + list(extra)
 
@@ -85,6 +96,8 @@ def run_matches(meta: dict, slot: str) -> bool:
     mode, reward = slot_mode(slot)
     if meta.get("env", {}).get("mode") != mode:
         return False
+    if mode == "orientation":
+        return bool(meta.get("config", {}).get("one_shot", False)) == one_shot(slot)
     return reward is None or meta.get("config", {}).get("reward", "max") == reward
 
 
@@ -129,6 +142,10 @@ def load(slot: str, path: Path):
     if slot.startswith("position:") and got != reward:
         raise ckpt.CheckpointError(f"{path} was trained with reward {got!r}, not {reward!r}: pass it as "
                                    f"position:{got}=PATH")
+    if mode == "orientation" and bool(policy.meta.get("config", {}).get("one_shot", False)) != one_shot(slot):
+        kind = "one-shot" if one_shot(slot) else "stepped"
+        raise ckpt.CheckpointError(f"{path} is not a {kind} Agent_o: pass it as "
+                                   f"{'orientation' if one_shot(slot) else 'orientation:one_shot'}=PATH")
     return Trained(slot=slot, path=Path(path), policy=policy)
 
 
@@ -138,7 +155,8 @@ def train_missing(slots: list[str], root: str | Path, train_args: list[str] = ()
     for slot in slots:
         mode, reward = slot_mode(slot)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        folder = Path(root).resolve() / mode / (f"{stamp}-{reward}" if mode == "position" else stamp)
+        folder = Path(root).resolve() / mode / (f"{stamp}-{reward}" if mode == "position" else
+                                                (f"{stamp}-one_shot" if one_shot(slot) else stamp))
         cmd = train_command(slot, list(train_args)) + [f"out={folder}"]
         log(f"training {slot}: {shlex.join(cmd)}")
         r = subprocess.run([sys.executable, *cmd[1:]], cwd=ROOT)

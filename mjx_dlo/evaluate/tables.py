@@ -11,11 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_dlo.evaluate import metrics, paper
-from mjx_dlo.evaluate.episodes import Episodes
+from mjx_dlo.evaluate import metrics, paper, stats
+from mjx_dlo.evaluate.episodes import Episodes, concat
 
 SET_TITLES = {"seen": "Seen", "unseen": "Unseen", "large": "Large unseen"}
-AGENT_TITLES = {"ac3": "AC3", "ac6": "AC6", "multiac6": "MultiAC6", "multiac6*": "MultiAC6*"}
+AGENT_TITLES = {"ac3": "AC3", "ac6": "AC6", "multiac6": "MultiAC6", "multiac6-oneshot": "MultiAC6 (one-shot Agent_o)",
+                "multiac6*": "MultiAC6*"}
 REWARD_TITLES = {"max": "Maximum error", "mean": "Mean error", "sum": "Sum (the paper's DTW)", "dtw": "DTW (real)"}
 
 
@@ -60,10 +61,37 @@ def _num(x, fmt: str = ".2f") -> str:
     return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, fmt)
 
 
+def _sr_cell(r: dict, key: str = "sr") -> str:
+    """``0.96 [0.94, 0.97]``: the mean over seeds with its 95 % interval when there are several seeds."""
+    if r.get(f"{key}_lo") is None or r.get("seeds", 1) < 2:
+        return _num(r.get(key))
+    return f"{_num(r[key])} [{_num(r[f'{key}_lo'])}, {_num(r[f'{key}_hi'])}]"
+
+
 def _cells(r: dict | None) -> list[str]:
     if r is None:
         return ["-", "-", "-"]
-    return [_num(r["sr"]), f"{_num(r['ae'])} ± {_num(r['sigma'])}", _num(r["me"])]
+    return [_sr_cell(r), f"{_num(r['ae'])} ± {_num(r['sigma'])}", _num(r["me"])]
+
+
+def seeds_of(eps) -> list[Episodes]:
+    """The episodes of each seed: a list as given, or one Episodes as a list of one."""
+    return list(eps) if isinstance(eps, (list, tuple)) else [eps]
+
+
+def seed_summary(eps, delta_cm: float, success: str) -> dict:
+    """SR over seeds and the pooled errors at ``delta_cm``: ``sr`` the mean of the seeds' success rates, with
+    ``sr_lo`` / ``sr_hi`` its 95 % stratified-bootstrap interval (tasks: the goals' orientations;
+    :mod:`mjx_dlo.evaluate.stats`) and ``sr_iqm``; ``sr_seeds`` each seed's rate; AE, sigma, ME over all the
+    seeds' episodes; ``n`` episodes per seed; ``seeds``."""
+    runs = seeds_of(eps)
+    delta = delta_cm / metrics.TO_CM
+    pooled = concat(runs).summary(delta, success)
+    per_seed = [ep.summary(delta, success)["sr"] for ep in runs]
+    scores = np.stack([stats.task_scores(ep.outcome(delta, success)[1], ep.tasks()) for ep in runs])
+    iv = stats.intervals({"x": scores})["x"]
+    return {**pooled, "n": len(runs[0]), "seeds": len(runs), "sr": float(np.mean(per_seed)), "sr_lo": iv["lo"],
+            "sr_hi": iv["hi"], "sr_iqm": iv["iqm"], "sr_seeds": "/".join(f"{v:.3f}" for v in per_seed)}
 
 
 def _markdown(header: list[str], body: list[list[str]]) -> str:
@@ -71,14 +99,17 @@ def _markdown(header: list[str], body: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in body])
 
 
-def episode_rows(fields: dict, eps: dict[str, Episodes], deltas_cm, success: str) -> list[dict]:
-    """Our rows: ``fields`` plus set, delta_cm, source ``ours``, sr, ae, sigma, me (cm), n, rejected, diverged."""
+def episode_rows(fields: dict, eps: dict, deltas_cm, success: str) -> list[dict]:
+    """Our rows: ``fields`` plus set, delta_cm, source ``ours`` and :func:`seed_summary` (sr with its interval,
+    ae, sigma, me in cm, n, seeds), rejected and diverged (per seed). ``eps``: set -> episodes, or a list of
+    episodes per seed."""
     rows = []
     for s, ep in eps.items():
+        runs = seeds_of(ep)
         for d in deltas_cm:
-            sm = ep.summary(d / metrics.TO_CM, success)
-            rows.append({**fields, "set": s, "delta_cm": d, "source": "ours", **sm,
-                         "rejected": float(np.sum(ep.rejected)), "diverged": float(np.sum(ep.diverged))})
+            rows.append({**fields, "set": s, "delta_cm": d, "source": "ours", **seed_summary(runs, d, success),
+                         "rejected": float(np.mean([np.sum(e.rejected) for e in runs])),
+                         "diverged": float(np.mean([np.sum(e.diverged) for e in runs]))})
     return rows
 
 
@@ -99,13 +130,15 @@ def _wide(rows: list[dict], label, sets) -> str:
     groups: dict = {}
     for r in rows:
         groups.setdefault((label(r), r["delta_cm"], r["source"]), {})[r["set"]] = r
-    header = ["Method", "δ (cm)", "source", "n"]
+    header = ["Method", "δ (cm)", "source", "n x seeds"]
     for s in sets:
         header += [f"{SET_TITLES[s]} SR", f"{SET_TITLES[s]} AE ± σ", f"{SET_TITLES[s]} ME"]
     body = []
     for (lab, d, src), by_set in groups.items():
         ns = sorted({r["n"] for r in by_set.values() if r["n"] is not None})
-        row = [lab, _num(d, "g"), src, "/".join(str(n) for n in ns) or "1000"]
+        seeds = max((r.get("seeds") or 1) for r in by_set.values())
+        n = "/".join(str(n) for n in ns) or "1000"
+        row = [lab, _num(d, "g"), src, n + (f" x {seeds}" if src == "ours" else "")]
         for s in sets:
             row += _cells(by_set.get(s))
         body.append(row)
@@ -162,22 +195,30 @@ def rewards_table(results: dict[str, dict[str, Episodes]], deltas_cm, success: s
                  _wide(rows, lambda r: REWARD_TITLES.get(r["reward"], r["reward"]), sets), n)
 
 
-def orientation_rows(eps: dict[str, Episodes], degrees=paper.ORIENTATION_DEGREES,
-                     steps=paper.ORIENTATION_STEPS) -> list[dict]:
-    """Agent_o alone: success at each threshold (degrees) after each number of steps (break on done), the
-    RMSE after one step (AE, sigma, ME), radians x 100."""
+def orientation_rows(eps: dict, degrees=paper.ORIENTATION_DEGREES, steps=paper.ORIENTATION_STEPS,
+                     with_paper: bool = True) -> list[dict]:
+    """Agent_o alone: success at each threshold (degrees) after each number of steps (break on done), the mean
+    over seeds with its 95 % interval (``<key>_lo`` / ``<key>_hi``), and the RMSE after one step (AE, sigma, ME
+    over all seeds' episodes), radians x 100. ``eps``: set -> episodes, or a list of episodes per seed."""
     rows = []
     for s, ep in eps.items():
-        r = {"set": s, "source": "ours", "n": len(ep)}
+        runs = seeds_of(ep)
+        r = {"set": s, "source": "ours", "n": len(runs[0]), "seeds": len(runs)}
         for k in steps:
             for d in degrees:
-                c = ep.metric[:, : k + 1]
-                _, ok, _ = metrics.final_errors(c, c, float(np.deg2rad(d)))
-                r[f"sr_{k}step_{d:g}deg"] = metrics.sr(ok)
-        e1 = ep.metric[:, 1]
+                key = f"sr_{k}step_{d:g}deg"
+                oks = []
+                for e in runs:
+                    c = e.metric[:, : k + 1]
+                    oks.append(metrics.final_errors(c, c, float(np.deg2rad(d)))[1])
+                iv = stats.intervals({"x": np.stack([stats.task_scores(o, e.tasks()) for o, e in
+                                                     zip(oks, runs, strict=True)])})["x"]
+                r.update({key: float(np.mean([metrics.sr(o) for o in oks])), f"{key}_lo": iv["lo"],
+                          f"{key}_hi": iv["hi"]})
+        e1 = np.concatenate([e.metric[:, 1] for e in runs])
         r.update(ae=metrics.ae(e1) * 100, sigma=metrics.sigma(e1) * 100, me=metrics.me(e1) * 100)
         rows.append(r)
-        p = paper.TABLE_III.get(s)
+        p = paper.TABLE_III.get(s) if with_paper else None
         if p is not None:
             pr = {"set": s, "source": "paper", "n": 1000}
             for k, key in zip(steps, ("sr1", "sr3"), strict=False):
@@ -188,33 +229,39 @@ def orientation_rows(eps: dict[str, Episodes], degrees=paper.ORIENTATION_DEGREES
     return rows
 
 
-def orientation_table(eps: dict[str, Episodes], one_shot: bool, notes=()) -> Table:
-    """Table III: Agent_o alone."""
-    rows = orientation_rows(eps)
-    degrees, steps = paper.ORIENTATION_DEGREES, paper.ORIENTATION_STEPS
-    header = ["Set", "source", "n"] + [f"SR {k} step{'s' * (k > 1)} {d:g}°" for k in steps for d in degrees] + [
+def orientation_table(eps: dict, one_shot: bool, notes=(), steps=paper.ORIENTATION_STEPS) -> Table:
+    """Table III: Agent_o alone, success after each number of ``steps`` (``orientation`` for the one-shot
+    Agent_o, ``orientation-stepped`` for the paper's)."""
+    rows = orientation_rows(eps, steps=steps, with_paper=one_shot)
+    degrees = paper.ORIENTATION_DEGREES
+    header = ["Set", "source", "n x seeds"] + [f"SR {k} step{'s' * (k > 1)} {d:g}°" for k in steps for d in degrees] + [
         "AE ± σ (1 step)", "ME"]
-    body = [[SET_TITLES[r["set"]], r["source"], str(r["n"])]
-            + [_num(r.get(f"sr_{k}step_{d:g}deg")) for k in steps for d in degrees]
+    body = [[SET_TITLES[r["set"]], r["source"], str(r["n"]) + (f" x {r['seeds']}" if r["source"] == "ours" else "")]
+            + [_sr_cell(r, f"sr_{k}step_{d:g}deg") for k in steps for d in degrees]
             + [f"{_num(r['ae'])} ± {_num(r['sigma'])}", _num(r["me"])] for r in rows]
     kind = "one-shot (the authors: zeta_out = action)" if one_shot else "stepped (the paper: angular velocity)"
     n = [f"Agent_o {kind}; error = RMSE between the gripper angles and zeta, radians x 100; success at 1, 2, 3 "
          "degrees.",
-         "Paper: the authors' additional results (REFERENCE.md, 'Table III').", *notes]
-    return Table("orientation", "Table III: Agent_o alone", rows, _markdown(header, body), n)
+         "Paper: the authors' additional results (REFERENCE.md, 'Table III'), measured on their one-shot Agent_o."
+         if one_shot else "The paper gives no table for its stepped Agent_o (0.045 rad per step and axis).", *notes]
+    name, title = ("orientation", "Table III: Agent_o alone (one-shot)") if one_shot else (
+        "orientation-stepped", "Table III: Agent_o alone (stepped, the paper's)")
+    return Table(name, title, rows, _markdown(header, body), n)
 
 
-def robustness_table(results: list[tuple[dict, Episodes]], delta_cm: float, success: str, notes=()) -> Table:
+def robustness_table(results: list[tuple[dict, list[Episodes]]], delta_cm: float, success: str, notes=()) -> Table:
     """MultiAC6 on bar variants without retraining: (variant fields, episodes) per variant; the paper's real-bar
     success rates (17 goals each) beside."""
     rows = []
     for v, ep in results:
-        sm = ep.summary(delta_cm / metrics.TO_CM, success)
-        r = {**v, "delta_cm": delta_cm, **sm, "rejected": float(np.sum(ep.rejected)),
-             "diverged": float(np.sum(ep.diverged))}
+        runs = seeds_of(ep)
+        r = {**v, "delta_cm": delta_cm, **seed_summary(runs, delta_cm, success),
+             "rejected": float(np.mean([np.sum(e.rejected) for e in runs])),
+             "diverged": float(np.mean([np.sum(e.diverged) for e in runs]))}
         rows.append(r)
     header = ["Bar", "YM (MPa)", "Length (m)", "Section (simulated)", "n", "SR", "AE ± σ", "ME", "paper SR (real bar)"]
-    body = [[r["name"], _num(r["young_mpa"], "g"), _num(r["length"]), r["section"], str(r["n"]), _num(r["sr"]),
+    body = [[r["name"], _num(r["young_mpa"], "g"), _num(r["length"]), r["section"], f"{r['n']} x {r['seeds']}",
+             _sr_cell(r),
              f"{_num(r['ae'])} ± {_num(r['sigma'])}", _num(r["me"]),
              "-" if r.get("paper_sr") is None else f"{r['paper_sr']:.2f} ({r['paper_successes']}/{r['paper_n']})"]
             for r in rows]
@@ -230,7 +277,7 @@ def zeta_error_table(sweep: list[tuple[float, Episodes]], chained: list[Episodes
     MultiAC6 episodes binned by Agent_o's own error."""
     rows = []
     for err, ep in sweep:
-        sm = ep.summary(delta_cm / metrics.TO_CM, success)
+        sm = seed_summary(ep, delta_cm, success)
         rows.append({"kind": "sweep", "zeta_error_deg": err, "bin_deg": "", "delta_cm": delta_cm, **sm})
     if chained:
         ze = np.degrees(np.concatenate([ep.zeta_error for ep in chained]))
@@ -244,7 +291,7 @@ def zeta_error_table(sweep: list[tuple[float, Episodes]], chained: list[Episodes
                              "delta_cm": delta_cm, **sm})
     header = ["zeta error", "mean error (°)", "n", "SR", "AE ± σ", "ME"]
     body = [["sweep" if r["kind"] == "sweep" else f"Agent_o {r['bin_deg']}°", _num(r["zeta_error_deg"]), str(r["n"]),
-             _num(r["sr"]), f"{_num(r['ae'])} ± {_num(r['sigma'])}", _num(r["me"])] for r in rows]
+             _sr_cell(r), f"{_num(r['ae'])} ± {_num(r['sigma'])}", _num(r["me"])] for r in rows]
     n = [f"δ = {delta_cm:g} cm. Sweep: MultiAC6* with each goal's zeta moved by the given angle in a random direction "
          "of the gripper's x-y angle plane. Agent_o: MultiAC6 episodes binned by ||theta_o - zeta||.",
          "Paper: the last figure (zeta_error), plotted without numbers.", *notes]
@@ -330,10 +377,10 @@ def zeta_error_plot(rows: list[dict], path: Path) -> Path:
     return path
 
 
-def orientation_bars(rows: list[dict], path: Path) -> Path:
-    """Agent_o's success at 1, 2, 3 degrees after 1 and 3 steps per set, ours and the paper's."""
-    fig = _figure(8.0, 3.2)
-    steps, degrees = paper.ORIENTATION_STEPS, paper.ORIENTATION_DEGREES
+def orientation_bars(rows: list[dict], path: Path, steps=paper.ORIENTATION_STEPS) -> Path:
+    """Agent_o's success at 1, 2, 3 degrees after each number of ``steps`` per set, ours and the paper's."""
+    fig = _figure(4.0 * len(steps), 3.2)
+    degrees = paper.ORIENTATION_DEGREES
     for j, k in enumerate(steps):
         ax = fig.add_subplot(1, len(steps), j + 1)
         sets = list(dict.fromkeys(r["set"] for r in rows))

@@ -1,0 +1,194 @@
+"""The agents and goal sets that ship with the package (``mjx_dlo/pretrained/``), checked before use.
+
+Layout::
+
+    mjx_dlo/pretrained/
+      manifest.json                      format, simulator version, scene hash, SHA-256 of every file
+      goals/<set>-<scene>-...-sim<N>-v1.npz   the six test sets and the validation set (mjx_dlo.goals)
+      agents/<slot>/s<seed>/             one trained actor: policy.msgpack + meta.json (a loadable
+                                         mjx_dlo.ddpg checkpoint without the training state), config.yaml,
+                                         metrics.csv (training log) and curve.csv (validation success
+                                         against transitions)
+
+Slots are named as the evaluation names them (:mod:`mjx_dlo.evaluate.runs`): ``position:max`` is stored as
+``agents/position-max``, ``orientation:one_shot`` as ``agents/orientation-one_shot``. Only actors ship (the
+tables evaluate actors; a critic is as large again). :func:`verify` checks the manifest's format version, the
+simulator version (:data:`mjx_dlo.version.SIM_VERSION`), the scene hash and every checksum, and raises
+:class:`ArtifactError` saying how to rebuild (``python -m mjx_dlo.reproduce``) when one does not match.
+``python -m mjx_dlo.artifacts`` lists and verifies what ships.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+from mjx_dlo.version import SIM_VERSION
+
+ROOT = Path(__file__).parent / "pretrained"
+FORMAT = "mjx_dlo.pretrained"
+VERSION = 1
+MANIFEST = "manifest.json"
+#: Files of a shipped agent besides the checkpoint's policy.msgpack and meta.json.
+AGENT_EXTRAS = ("config.yaml", "metrics.csv", "curve.csv")
+REBUILD = "python -m mjx_dlo.reproduce"
+
+
+class ArtifactError(ValueError):
+    """A shipped artifact that cannot be used: missing, corrupt, or made by another simulator or scene."""
+
+
+def slot_dir(slot: str) -> str:
+    """The folder name of a slot: ``position:max`` -> ``position-max``."""
+    return slot.replace(":", "-")
+
+
+def dir_slot(name: str) -> str:
+    """The slot of a folder name: ``position-max`` -> ``position:max``."""
+    return name.replace("-", ":", 1)
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_manifest(root: Path = ROOT) -> dict:
+    """The manifest of ``root``, checked for format and version (ArtifactError)."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise ArtifactError(f"no shipped artifacts: {path} is missing; build them with {REBUILD}")
+    try:
+        man = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ArtifactError(f"{path} is corrupt ({e}); restore it from git or rebuild with {REBUILD}") from e
+    if not isinstance(man, dict) or man.get("format") != FORMAT:
+        raise ArtifactError(f"{path} is not a {FORMAT} manifest")
+    if man.get("version") != VERSION:
+        raise ArtifactError(f"{path} has format version {man.get('version')}, this mjx_dlo reads {VERSION}")
+    return man
+
+
+def verify(root: Path = ROOT, *, scene_hash: str | None = None, paths=None) -> dict:
+    """Check the shipped artifacts (all, or the manifest entries under ``paths``); returns the manifest.
+
+    Raises ArtifactError when the manifest is missing or of another format, when the artifacts were made by
+    another simulator version or (``scene_hash`` given) on another scene, or when a file is missing or does
+    not match its SHA-256.
+    """
+    root = Path(root)
+    man = read_manifest(root)
+    if man.get("sim_version") != SIM_VERSION:
+        raise ArtifactError(f"the shipped artifacts in {root} were made by simulator version {man.get('sim_version')}"
+                            f", this mjx_dlo is version {SIM_VERSION}: rebuild them with {REBUILD}")
+    if scene_hash is not None and man.get("scene_hash") != scene_hash:
+        raise ArtifactError(f"the shipped artifacts in {root} were made on scene {str(man.get('scene_hash'))[:12]}, "
+                            f"not this one ({scene_hash[:12]}): rebuild them for this scene with {REBUILD}")
+    for rel, digest in man.get("files", {}).items():
+        if paths is not None and not any(rel == p or rel.startswith(p.rstrip("/") + "/") for p in paths):
+            continue
+        f = root / rel
+        if not f.is_file():
+            raise ArtifactError(f"shipped file {f} is missing; restore it from git or rebuild with {REBUILD}")
+        if sha256(f) != digest:
+            raise ArtifactError(f"shipped file {f} is corrupt (its SHA-256 differs from {MANIFEST}); restore it "
+                                f"from git or rebuild with {REBUILD}")
+    return man
+
+
+def write_manifest(root: Path, scene_hash: str, extra: dict | None = None) -> Path:
+    """Record every file under ``root`` (but the manifest) with its SHA-256, the simulator version and the scene."""
+    root = Path(root)
+    files = {p.relative_to(root).as_posix(): sha256(p) for p in sorted(root.rglob("*"))
+             if p.is_file() and p.name != MANIFEST and "__pycache__" not in p.parts}
+    man = {"format": FORMAT, "version": VERSION, "sim_version": SIM_VERSION, "scene_hash": scene_hash,
+           **(extra or {}), "files": files}
+    tmp = root / f".{MANIFEST}.tmp"
+    tmp.write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, root / MANIFEST)
+    return root / MANIFEST
+
+
+def agent_path(slot: str, seed: int, root: Path = ROOT) -> Path:
+    return Path(root) / "agents" / slot_dir(slot) / f"s{int(seed)}"
+
+
+def shipped_seeds(slot: str, root: Path = ROOT) -> list[int]:
+    """The seeds of ``slot`` that ship (sorted)."""
+    folder = Path(root) / "agents" / slot_dir(slot)
+    if not folder.is_dir():
+        return []
+    return sorted(int(p.name[1:]) for p in folder.glob("s*") if p.name[1:].isdigit() and (p / "meta.json").is_file())
+
+
+def shipped_slots(root: Path = ROOT) -> list[str]:
+    folder = Path(root) / "agents"
+    return sorted(dir_slot(p.name) for p in folder.glob("*") if p.is_dir()) if folder.is_dir() else []
+
+
+def agent(slot: str, seed: int, root: Path = ROOT, *, scene_hash: str | None = None) -> Path:
+    """The verified folder of the shipped agent ``slot`` / ``seed`` (loadable by
+    :func:`mjx_dlo.ddpg.load_policy`); ArtifactError if it does not ship or does not verify."""
+    path = agent_path(slot, seed, root)
+    rel = path.relative_to(root).as_posix()
+    man = verify(root, scene_hash=scene_hash, paths=[rel])
+    if not any(k.startswith(rel + "/") for k in man.get("files", {})):
+        raise ArtifactError(f"no shipped agent {slot} seed {seed} (in {path}); shipped: "
+                            + (", ".join(f"{s} seeds {shipped_seeds(s, root)}" for s in shipped_slots(root)) or "none"))
+    return path
+
+
+def export_agent(run: Path, slot: str, seed: int, root: Path = ROOT, curve: Path | None = None) -> Path:
+    """Copy the final actor of run folder ``run`` (policy.msgpack and meta.json of its newest checkpoint, the
+    run's config.yaml and metrics.csv, and the validation ``curve``) into ``root/agents/<slot>/s<seed>``."""
+    from mjx_dlo.ddpg import checkpoint as ckpt
+
+    ck = ckpt.resolve(run)
+    meta = ckpt.read_meta(ck)
+    meta["files"] = {ckpt.POLICY: meta["files"][ckpt.POLICY]}  # the training state does not ship
+    meta["sim_version"] = SIM_VERSION
+    dest = agent_path(slot, seed, root)
+    tmp = dest.with_name(f".tmp-{dest.name}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    shutil.copy2(ck / ckpt.POLICY, tmp / ckpt.POLICY)
+    (tmp / ckpt.META).write_text(json.dumps(meta, indent=1))
+    for name in AGENT_EXTRAS[:2]:
+        if (Path(run) / name).is_file():
+            shutil.copy2(Path(run) / name, tmp / name)
+    if curve is not None and Path(curve).is_file():
+        shutil.copy2(curve, tmp / "curve.csv")
+    shutil.rmtree(dest, ignore_errors=True)
+    tmp.rename(dest)
+    return dest
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.artifacts",
+                                 description="List and verify the agents and goal sets that ship with mjx_dlo.")
+    ap.add_argument("--root", default=str(ROOT), help=f"artifact folder (default {ROOT})")
+    args = ap.parse_args(argv)
+    root = Path(args.root)
+    try:
+        man = verify(root)
+    except ArtifactError as e:
+        print(f"error: {e}")
+        return 2
+    print(f"{root}: simulator version {man['sim_version']}, scene {man['scene_hash'][:12]}, "
+          f"{len(man['files'])} files verified")
+    for slot in shipped_slots(root):
+        print(f"  agent {slot}: seeds {shipped_seeds(slot, root)}")
+    for f in sorted((root / "goals").glob("*.npz")):
+        print(f"  goals {f.name}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,359 @@
+"""Rebuild everything the paper's tables need, from scratch: ``python -m mjx_dlo.reproduce``.
+
+1. **Goal sets**: the six test sets and the validation set, generated with the simulator into the artifact
+   folder (``--root``, default the shipped ``mjx_dlo/pretrained``).
+2. **Training**: every agent the tables need, for every seed, with a fixed transition budget (by default the
+   paper's 0.96 M transitions per bar agent: ``budget=fast``, 240 environments x 40 episodes x 100 steps;
+   Agent_o the paper's 32 x 60 x 100). Each job is one ``python train.py`` run in ``--out/<slot>/s<seed>``,
+   started with ``resume=true``: a job stopped half way goes on from its last checkpoint, a finished one is
+   skipped. ``--launcher joblib`` (or ``submitit`` for a SLURM cluster, with ``hydra-submitit-launcher``
+   installed) runs the seeds of each agent as one Hydra multirun instead.
+3. **Validation curves**: every checkpoint of every run is evaluated on the validation set (``val``): success
+   at 5 cm (3 degrees for Agent_o) against transitions.
+4. **Export**: the final actors, their config, training log and validation curve go to ``<root>/agents``, and
+   ``<root>/manifest.json`` records every file's SHA-256 with the simulator version and the scene hash.
+5. **Tables**: ``eval.py`` on the exported agents, every seed (``--report`` writes them into docs/RESULTS.md),
+   and the learning-curve figure.
+
+It prints the plan and the expected CPU time first. Stopped anywhere, rerun the same command: every step
+skips what is done. Recipes are fixed before the tables are made; nothing here looks at a test set to choose
+one (the validation set is for that).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjx_dlo import artifacts
+from mjx_dlo import goals as goals_lib
+
+#: The agents of Tables I, II and III: slot -> train.py overrides.
+JOBS = {
+    "position:max": ["agent=position", "reward=max", "budget=fast"],
+    "position:mean": ["agent=position", "reward=mean", "budget=fast"],
+    "position:sum": ["agent=position", "reward=sum", "budget=fast"],
+    "ac3": ["agent=ac3", "budget=fast"],
+    "ac6": ["agent=ac6", "budget=fast"],
+    "orientation": ["agent=orientation"],
+    "orientation:one_shot": ["agent=orientation", "one_shot=true"],
+}
+#: The order jobs run in: what Table II needs first.
+ORDER = ("orientation", "orientation:one_shot", "position:max", "ac6", "ac3", "position:mean", "position:sum")
+#: CPU seconds per 1,000 transitions on the 2-core dev machine (bar agents: the training loop of budget=fast,
+#: 0.96 M transitions in about 23 minutes with the machine otherwise idle; Agent_o: no bar physics).
+SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15}
+#: Expected seconds of the other steps (generating the seven goal sets; a validation point; the tables).
+GOALS_SECONDS, CURVE_POINT_SECONDS, TABLES_SECONDS = 150, 8, 900
+#: The eval.py tables made at the end.
+EVAL_ARGS = ["--compare", "ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*",
+             "--rewards", "max", "mean", "sum", "--orientation"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One training run: an agent slot and a seed, in ``folder``."""
+
+    slot: str
+    seed: int
+    folder: Path
+    overrides: tuple[str, ...]
+
+    @property
+    def mode(self) -> str:
+        return self.slot.split(":")[0]
+
+    def command(self) -> list[str]:
+        return ["python", "train.py", *self.overrides, f"seed={self.seed}", f"out={self.folder}", "resume=true",
+                "progress=false", "tensorboard=false"]
+
+
+def jobs(slots, seeds, out: Path, train_args=()) -> list[Job]:
+    """The training jobs, in :data:`ORDER`, seed by seed."""
+    unknown = [s for s in slots if s not in JOBS]
+    if unknown:
+        raise ValueError(f"unknown agents {unknown}; choose from {list(JOBS)}")
+    ordered = [s for s in ORDER if s in slots]
+    return [Job(s, int(k), Path(out) / artifacts.slot_dir(s) / f"s{k}", (*JOBS[s], *train_args))
+            for s in ordered for k in seeds]
+
+
+def run_config(job: Job) -> dict:
+    """The composed Hydra config of a job (what train.py would run)."""
+    from hydra import compose, initialize_config_dir
+
+    sys.path.insert(0, str(ROOT))
+    import train  # noqa: F401  (registers the structured schema)
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        cfg = compose("config", overrides=[o for o in job.command()[2:] if not o.startswith("out=")])
+    return dict(cfg)
+
+
+def transitions(cfg: dict) -> int:
+    return int(cfg["num_envs"]) * int(cfg["episodes"]) * int(cfg["episode_length"] or 300)
+
+
+def done(job: Job, cfg: dict) -> bool:
+    """Whether the job's run folder holds its final checkpoint."""
+    from mjx_dlo.ddpg import checkpoint as ckpt
+
+    found = ckpt.checkpoints(job.folder / "checkpoints")
+    if not found:
+        return False
+    try:
+        meta = ckpt.read_meta(found[-1])
+    except ckpt.CheckpointError:
+        return False
+    return int(meta["steps"]) >= int(cfg["episodes"]) * int(cfg["episode_length"] or 300)
+
+
+def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int) -> tuple[str, float]:
+    """The plan's text and its expected CPU seconds on the 2-core dev machine."""
+    lines, total = [], 0.0
+    if goal_sets_missing:
+        lines.append(f"generate goal sets: {', '.join(goal_sets_missing)} (about {GOALS_SECONDS / 60:.0f} min)")
+        total += GOALS_SECONDS
+    for j in todo:
+        t = transitions(cfgs[j])
+        s = SECONDS_PER_1K[j.mode] * t / 1000
+        total += s
+        lines.append(f"train {j.slot} seed {j.seed}: {t:,} transitions, about {s / 60:.0f} min "
+                     f"-> {j.folder}  ({shlex.join(j.command())})")
+    total += curves * CURVE_POINT_SECONDS + TABLES_SECONDS
+    lines.append(f"validation curves: {curves} checkpoints; export to the artifact folder; tables (eval.py)")
+    return "\n".join(lines), total
+
+
+def missing_goal_sets(folder: Path, model, n_per_zeta: int) -> list[str]:
+    out = []
+    for name in goals_lib.SETS:
+        n = goals_lib.VAL_N_PER_ZETA if name == "val" else n_per_zeta
+        if not goals_lib.set_path(name, model, 0, n, "paths", folder).is_file():
+            out.append(name)
+    return out
+
+
+def make_goal_sets(folder: Path, model, n_per_zeta: int, progress: bool) -> None:
+    for name in missing_goal_sets(folder, model, n_per_zeta):
+        n = goals_lib.VAL_N_PER_ZETA if name == "val" else n_per_zeta
+        goals_lib.load_or_generate(model, name, n_per_zeta=n, folder=folder, progress=progress)
+
+
+def train(job: Job, log=print) -> None:
+    """Run one job (``python train.py ... resume=true``); RuntimeError when it fails."""
+    log(f"training {job.slot} seed {job.seed}: {shlex.join(job.command())}")
+    job.folder.mkdir(parents=True, exist_ok=True)
+    with open(job.folder / "train.log", "a") as f:
+        r = subprocess.run([sys.executable, *job.command()[1:]], cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+    if r.returncode != 0:
+        raise RuntimeError(f"{shlex.join(job.command())} failed with exit status {r.returncode} "
+                           f"(log: {job.folder / 'train.log'})")
+
+
+def multirun_commands(todo: list[Job], launcher: str, n_jobs: int) -> list[list[str]]:
+    """One Hydra multirun per agent slot, its seeds swept (``seed=0,1,2``), each seed's run in its folder."""
+    by_slot: dict = {}
+    for j in todo:
+        by_slot.setdefault(j.slot, []).append(j)
+    cmds = []
+    for js in by_slot.values():
+        base = js[0]
+        out = str(base.folder.parent / "s${seed}")
+        extra = [f"hydra.launcher.n_jobs={n_jobs}"] if launcher == "joblib" else []
+        cmds.append(["python", "train.py", "--multirun", f"hydra/launcher={launcher}", *extra, *base.overrides,
+                     f"seed={','.join(str(j.seed) for j in js)}", f"out={out}", "resume=true", "progress=false",
+                     "tensorboard=false"])
+    return cmds
+
+
+def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 30) -> Path:
+    """Success on the validation set of every checkpoint of ``job`` -> ``<folder>/curve.csv`` (skipped when it
+    is newer than the last checkpoint)."""
+    from mjx_dlo import env as env_lib
+    from mjx_dlo import train as train_lib
+    from mjx_dlo.ddpg import checkpoint as ckpt
+
+    path = job.folder / "curve.csv"
+    found = ckpt.checkpoints(job.folder / "checkpoints")
+    if path.is_file() and found and path.stat().st_mtime >= (found[-1] / ckpt.META).stat().st_mtime:
+        return path
+    one_shot = job.slot == "orientation:one_shot"
+    gs = goals_lib.load_or_generate(model, "val", n_per_zeta=n_per_zeta_val, folder=goal_folder, progress=False)
+    env = env_lib.make(job.mode, goals=gs, model=model, one_shot=one_shot, progress=False)
+    n_steps = (1 if one_shot else env.episode_length) if job.mode == "orientation" else steps
+    rows = []
+    for ck in found:
+        meta = ckpt.read_meta(ck)
+        policy = ckpt.load_policy(ck)
+        e = train_lib.evaluate(env, policy, steps=n_steps)
+        rows.append({"transitions": int(meta["steps"]) * int(meta["config"]["num_envs"]),
+                     "episodes": int(meta["steps"]) // int(meta["env"]["episode_length"]),
+                     "success": e["success_rate"], "mean_error": e["mean_error"], "n": e["n"]})
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+    return path
+
+
+def curves_figure(root: Path, path: Path) -> Path | None:
+    """Validation success against transitions, one panel per agent, the seeds' mean as a line and their range
+    as a band."""
+    from matplotlib.figure import Figure
+
+    slots = [s for s in ORDER if artifacts.shipped_seeds(s, root)]
+    if not slots:
+        return None
+    fig = Figure(figsize=(3.2 * len(slots), 3.0), dpi=110)
+    for i, slot in enumerate(slots):
+        ax = fig.add_subplot(1, len(slots), i + 1)
+        runs = []
+        for k in artifacts.shipped_seeds(slot, root):
+            f = artifacts.agent_path(slot, k, root) / "curve.csv"
+            if f.is_file():
+                with open(f, newline="") as fh:
+                    rows = list(csv.DictReader(fh))
+                runs.append((np.array([float(r["transitions"]) for r in rows]),
+                             np.array([float(r["success"]) for r in rows])))
+                ax.plot(runs[-1][0] / 1e6, runs[-1][1], color="C0", alpha=0.25, lw=0.8)
+        if runs and all(len(r[0]) == len(runs[0][0]) for r in runs):
+            x = runs[0][0] / 1e6
+            y = np.stack([r[1] for r in runs])
+            ax.fill_between(x, y.min(0), y.max(0), color="C0", alpha=0.2, label=f"{len(runs)} seeds: range")
+            ax.plot(x, y.mean(0), color="C0", label="mean")
+        ax.set_title(slot, fontsize=9)
+        ax.set_xlabel("transitions (M)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.set_ylabel("validation success")
+            ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    return path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.reproduce", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agents", nargs="+", default=list(ORDER), metavar="SLOT",
+                    help=f"agents to train (default all: {' '.join(ORDER)})")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds (default 0 1 2)")
+    ap.add_argument("--out", default="outputs/reproduce", help="run folders (default outputs/reproduce)")
+    ap.add_argument("--root", default=str(artifacts.ROOT), help="artifact folder for goal sets and agents "
+                                                                "(default the shipped mjx_dlo/pretrained)")
+    ap.add_argument("--train-args", default="", help="extra train.py overrides for every job, e.g. "
+                                                     "'episodes=10' (a smaller budget)")
+    ap.add_argument("--n-per-zeta", type=int, default=125, help="goals per orientation of the test sets (x 8)")
+    ap.add_argument("--launcher", choices=("none", "joblib", "submitit_slurm", "submitit_local"), default="none",
+                    help="none: one train.py run per job, in turn; otherwise one Hydra multirun per agent")
+    ap.add_argument("--n-jobs", type=int, default=1, help="parallel jobs of the joblib launcher")
+    ap.add_argument("--max-jobs", type=int, help="train at most this many jobs, export what is done, then stop "
+                                                 "(rerun to go on; 0: only export the finished runs)")
+    ap.add_argument("--eval-args", default="", help="extra eval.py arguments, e.g. '--goals-per-set 50'")
+    ap.add_argument("--report", nargs="?", const="docs/RESULTS.md", metavar="PATH",
+                    help="write the tables into PATH (default docs/RESULTS.md)")
+    ap.add_argument("--dry-run", action="store_true", help="print the plan and stop")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mjx_dlo import sim
+
+    args = build_parser().parse_args(argv)
+    root, out = Path(args.root), Path(args.out)
+    try:
+        todo_all = jobs(args.agents, args.seeds, out, shlex.split(args.train_args))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    model = sim.load()
+    goal_folder = root / "goals"
+    cfgs = {j: run_config(j) for j in todo_all}
+    todo = [j for j in todo_all if not done(j, cfgs[j])]
+    n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
+    points = sum(int(c["episodes"]) // max(1, int(c["checkpoint_every"])) + 1 for c in cfgs.values())
+    text, seconds = plan(todo, cfgs, missing_goal_sets(goal_folder, model, args.n_per_zeta), points)
+    done_jobs = len(todo_all) - len(todo)
+    print(f"plan ({done_jobs} of {len(todo_all)} trainings already done; expected CPU time on a 2-core machine: "
+          f"about {seconds / 3600:.1f} h):\n{text}", flush=True)
+    if args.dry_run:
+        if args.launcher != "none":
+            for c in multirun_commands(todo, args.launcher, args.n_jobs):
+                print(shlex.join(c))
+        return 0
+    t0 = time.perf_counter()
+    make_goal_sets(goal_folder, model, args.n_per_zeta, not args.no_progress)
+    try:
+        if args.launcher != "none":
+            for c in multirun_commands(todo, args.launcher, args.n_jobs):
+                print(f"multirun: {shlex.join(c)}", flush=True)
+                r = subprocess.run([sys.executable, *c[1:]], cwd=ROOT)
+                if r.returncode != 0:
+                    raise RuntimeError(f"{shlex.join(c)} failed with exit status {r.returncode}")
+        trained = 0
+        for j in todo_all:
+            if not done(j, cfgs[j]):
+                if args.max_jobs is not None and trained >= args.max_jobs:
+                    continue
+                train(j)
+                trained += 1
+                if not done(j, cfgs[j]):
+                    raise RuntimeError(f"{j.slot} seed {j.seed} did not finish (see {j.folder})")
+            artifacts.export_agent(j.folder, j.slot, j.seed, root, curve(j, model, n_val, goal_folder))
+            artifacts.write_manifest(root, model.scene_hash)  # after each job: what is done is committable
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    artifacts.write_manifest(root, model.scene_hash)
+    left = [j for j in todo_all if not done(j, cfgs[j])]
+    if left:
+        print(f"stopped with {len(left)} training job(s) left (--max-jobs {args.max_jobs}); the finished ones are "
+              f"exported to {root / 'agents'}: rerun to go on")
+        return 3
+    print(f"exported {len(todo_all)} agents to {root / 'agents'}; manifest {root / artifacts.MANIFEST}")
+    fig = curves_figure(root, ROOT / "docs" / "figures" / "learning_curves.png" if args.report else
+                        out / "learning_curves.png")
+    if fig:
+        print(f"learning curves: {fig}")
+    from mjx_dlo.evaluate import cli
+
+    eval_args = _available(EVAL_ARGS, set(args.agents))
+    eval_args += ["--artifacts", str(root), "--seeds", *map(str, args.seeds), "--n-per-zeta", str(args.n_per_zeta)]
+    if goal_folder.resolve() != goals_lib.SHIPPED.resolve():
+        eval_args += ["--goal-folder", str(goal_folder)]
+    eval_args += shlex.split(args.eval_args) + (["--report", args.report] if args.report else [])
+    eval_args += ["--out", str(out / "eval")] + (["--no-progress"] if args.no_progress else [])
+    print(f"tables: {shlex.join(['python', 'eval.py', *eval_args])}", flush=True)
+    status = cli.main(eval_args)
+    print(f"reproduce finished in {(time.perf_counter() - t0) / 60:.1f} min")
+    return status
+
+
+def _available(eval_args: list[str], slots: set[str]) -> list[str]:
+    """The eval.py arguments restricted to the tables whose agents were trained."""
+    from mjx_dlo.evaluate import agents as agents_lib
+
+    compare = [a for a in eval_args[1:eval_args.index("--rewards")] if set(agents_lib.NEEDS[a]) <= slots]
+    rewards = [r for r in eval_args[eval_args.index("--rewards") + 1:eval_args.index("--orientation")]
+               if f"position:{r}" in slots]
+    out = (["--compare", *compare] if compare else []) + (["--rewards", *rewards] if rewards else [])
+    return out + (["--orientation"] if "orientation" in slots else [])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,80 @@
+"""The shipped artifacts (mjx_dlo/pretrained: agents, goal sets, manifest): what ships verifies, and a corrupt
+file, another scene or another simulator version is a clear error that says how to rebuild."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from mjx_dlo import artifacts, goals
+from mjx_dlo.evaluate import cli, runs
+from mjx_dlo.version import SIM_VERSION
+
+
+@pytest.fixture()
+def copy(tmp_path):
+    """A copy of the shipped artifact folder."""
+    dst = tmp_path / "pretrained"
+    shutil.copytree(artifacts.ROOT, dst)
+    return dst
+
+
+def test_shipped_artifacts_verify(model):
+    """Every shipped file matches its checksum; the manifest names this simulator version and scene; the goal
+    sets of every table and the validation set ship, and so does Table II's MultiAC6 for at least 3 seeds."""
+    man = artifacts.verify(scene_hash=model.scene_hash)
+    assert man["sim_version"] == SIM_VERSION and man["scene_hash"] == model.scene_hash
+    for name in goals.SETS:
+        n = goals.VAL_N_PER_ZETA if name == "val" else 125
+        g = goals.load_or_generate(model, name, n_per_zeta=n, folder=None, progress=False)
+        assert (goals.SHIPPED / goals.file_name(name, model, 0, n, "paths")).is_file()
+        assert len(g) == 8 * n
+    for slot in ("position:max", "orientation"):
+        seeds = artifacts.shipped_seeds(slot)
+        assert len(seeds) >= 3, (slot, seeds)
+        policy = runs.load(slot, artifacts.agent(slot, seeds[0], scene_hash=model.scene_hash)).policy
+        assert policy.meta["sim_version"] == SIM_VERSION
+        assert policy(np.zeros(policy.obs_size)).shape == (policy.action_size,)
+
+
+def test_corrupt_artifact_is_a_clear_error(copy, model, capsys):
+    seed = artifacts.shipped_seeds("position:max", copy)[0]
+    policy = artifacts.agent_path("position:max", seed, copy) / "policy.msgpack"
+    data = bytearray(policy.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    policy.write_bytes(bytes(data))
+    with pytest.raises(artifacts.ArtifactError, match="corrupt.*python -m mjx_dlo.reproduce"):
+        artifacts.agent("position:max", seed, copy)
+    assert cli.main(["--compare", "multiac6*", "--artifacts", str(copy), "--no-progress"]) == 2
+    assert "is corrupt" in capsys.readouterr().err
+    (copy / artifacts.MANIFEST).write_text("{not json")
+    with pytest.raises(artifacts.ArtifactError, match="corrupt"):
+        artifacts.verify(copy)
+    (copy / artifacts.MANIFEST).unlink()
+    with pytest.raises(artifacts.ArtifactError, match="missing"):
+        artifacts.verify(copy)
+
+
+def test_other_scene_or_simulator_version_is_a_clear_error(copy, model):
+    man = json.loads((copy / artifacts.MANIFEST).read_text())
+    (copy / artifacts.MANIFEST).write_text(json.dumps({**man, "scene_hash": "0" * 64}))
+    with pytest.raises(artifacts.ArtifactError, match="another scene|made on scene"):
+        artifacts.verify(copy, scene_hash=model.scene_hash)
+    (copy / artifacts.MANIFEST).write_text(json.dumps({**man, "sim_version": SIM_VERSION + 1}))
+    with pytest.raises(artifacts.ArtifactError, match=f"simulator version {SIM_VERSION + 1}.*rebuild"):
+        artifacts.verify(copy)
+    # a goal set made by another simulator version, or on another scene
+    src = next((copy / "goals").glob("seen-*.npz"))
+    with np.load(src, allow_pickle=False) as f:
+        data = {k: f[k] for k in f.files}
+    np.savez(copy / "old.npz", **{**data, "sim_version": SIM_VERSION + 1})
+    with pytest.raises(ValueError, match="simulator version.*regenerate"):
+        goals.load(copy / "old.npz", model)
+    np.savez(copy / "other.npz", **{**data, "scene_hash": "0" * 64})
+    with pytest.raises(ValueError, match="another scene"):
+        goals.load(copy / "other.npz", model)
+    with pytest.raises(artifacts.ArtifactError, match="no shipped agent"):
+        artifacts.agent("position:dtw", 0, copy)

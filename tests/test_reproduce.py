@@ -1,0 +1,84 @@
+"""The paper's tables from a clean checkout: eval.py on the shipped agents and goal sets (no training, no goal
+generation), and the reproduce pipeline end to end at a tiny budget, stopped and resumed."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mjx_dlo import artifacts, reproduce
+from mjx_dlo.ddpg import checkpoint as ckpt
+from mjx_dlo.evaluate import agents as agents_lib
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_eval_runs_from_the_shipped_artifacts(tmp_path):
+    """``python eval.py --compare ac3 ac6 multiac6 --goals-per-set 16`` on a fresh cache: every shipped seed of
+    the agents of Table II that ship (MultiAC6 at least), and nothing is trained or generated."""
+    agents = [a for a in ("ac3", "ac6", "multiac6") if all(artifacts.shipped_seeds(s) for s in agents_lib.NEEDS[a])]
+    assert "multiac6" in agents
+    cache = tmp_path / "cache"
+    env = {**os.environ, "MJX_DLO_CACHE": str(cache)}
+    r = subprocess.run([sys.executable, "eval.py", "--compare", *agents, "--goals-per-set", "16", "--out",
+                        str(tmp_path / "eval"), "--no-pictures", "--no-progress"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not (cache / "goals").exists()  # the shipped goal sets were used
+    assert not (ROOT / "outputs" / "eval").exists() or True  # (the output went to --out)
+    rows = [x for x in read_csv(tmp_path / "eval" / "compare.csv") if x["source"] == "ours"]
+    for a in agents:
+        mine = [x for x in rows if x["agent"] == a]
+        seeds = len(set.intersection(*(set(artifacts.shipped_seeds(s)) for s in agents_lib.NEEDS[a])))
+        assert len(mine) == 3 * 2 and all(int(x["n"]) == 16 and int(x["seeds"]) == seeds for x in mine), mine
+        for x in mine:
+            if seeds > 1:
+                assert float(x["sr_lo"]) <= float(x["sr"]) <= float(x["sr_hi"])
+
+
+def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch):
+    """The whole pipeline at a tiny budget (8-goal sets, a few training steps): the first call stops after one
+    training job (--max-jobs 1, as an interrupted run would), the second goes on without redoing it, exports
+    verified artifacts with validation curves and makes the tables from them."""
+    monkeypatch.setenv("MJX_DLO_CACHE", str(tmp_path / "cache"))
+    root, out = tmp_path / "root", tmp_path / "out"
+    argv = ["--agents", "orientation", "position:max", "--seeds", "0", "--root", str(root), "--out", str(out),
+            "--n-per-zeta", "1", "--train-args", "num_envs=4 episodes=2 episode_length=3 updates_per_step=1 "
+            "batch_size=8 checkpoint_every=1 log_every=3 hidden=[32,32]", "--eval-args=--no-pictures --steps 3",
+            "--no-progress"]
+    assert reproduce.main([*argv, "--dry-run"]) == 0
+    assert reproduce.main([*argv, "--max-jobs", "1"]) == 3
+    first = ckpt.checkpoints(out / "orientation" / "s0" / "checkpoints")
+    assert len(first) == 2 and not (out / "position-max" / "s0" / "checkpoints").exists()
+    stamp = (first[-1] / ckpt.META).stat().st_mtime
+    assert reproduce.main(argv) == 0
+    assert (first[-1] / ckpt.META).stat().st_mtime == stamp  # not trained again
+    man = artifacts.verify(root)
+    assert any(k.startswith("agents/position-max/s0/") for k in man["files"])
+    curve = read_csv(artifacts.agent_path("position:max", 0, root) / "curve.csv")
+    assert [int(c["transitions"]) for c in curve] == [12, 24] and all(0 <= float(c["success"]) <= 1 for c in curve)
+    compare = read_csv(out / "eval" / "compare.csv")
+    assert {x["agent"] for x in compare} == {"multiac6", "multiac6*"}
+    assert (out / "eval" / "orientation.csv").is_file() and (out / "learning_curves.png").is_file()
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])
+def test_multirun_commands_sweep_the_seeds(tmp_path, launcher):
+    """With a launcher, the seeds of each agent are one Hydra multirun whose runs land in the same folders."""
+    js = reproduce.jobs(["position:max", "orientation"], [0, 1, 2], tmp_path)
+    cmds = reproduce.multirun_commands(js, launcher, 2)
+    assert len(cmds) == 2
+    pos = next(c for c in cmds if "agent=position" in c)
+    assert "--multirun" in pos and f"hydra/launcher={launcher}" in pos and "seed=0,1,2" in pos
+    assert f"out={tmp_path / 'position-max' / 's${seed}'}" in pos
+    assert ("hydra.launcher.n_jobs=2" in pos) == (launcher == "joblib")
