@@ -180,7 +180,6 @@ def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 
     """Success on the validation set of every checkpoint of ``job`` -> ``<folder>/curve.csv`` (skipped when it
     is newer than the last checkpoint)."""
     from mjx_dlo import env as env_lib
-    from mjx_dlo import train as train_lib
     from mjx_dlo.ddpg import checkpoint as ckpt
 
     path = job.folder / "curve.csv"
@@ -191,14 +190,20 @@ def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 
     gs = goals_lib.load_or_generate(model, "val", n_per_zeta=n_per_zeta_val, folder=goal_folder, progress=False)
     env = env_lib.make(job.mode, goals=gs, model=model, one_shot=one_shot, progress=False)
     n_steps = (1 if one_shot else env.episode_length) if job.mode == "orientation" else steps
-    rows = []
+    from mjx_dlo.evaluate import episodes, metrics
+
+    rows, nets = [], None
     for ck in found:
         meta = ckpt.read_meta(ck)
         policy = ckpt.load_policy(ck)
-        e = train_lib.evaluate(env, policy, steps=n_steps)
+        nets = nets or policy.networks  # one act function for every checkpoint: one compiled rollout
+        ep = episodes.run_episodes(env, nets.act, policy.params, np.arange(len(env.goals)), steps=n_steps,
+                                   stop=env.delta, batch=256)
+        final, ok, _ = ep.outcome(env.delta, "reward")
+        s = metrics.summarize(final, ok, scale=1.0)
         rows.append({"transitions": int(meta["steps"]) * int(meta["config"]["num_envs"]),
                      "episodes": int(meta["steps"]) // int(meta["env"]["episode_length"]),
-                     "success": e["success_rate"], "mean_error": e["mean_error"], "n": e["n"]})
+                     "success": s["sr"], "mean_error": s["ae"], "n": s["n"]})
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
