@@ -29,8 +29,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-jax.config.update("jax_enable_x64", True)
-
 #: The 6 edges of a tetrahedron, in MuJoCo's order (local vertex pairs).
 TET_EDGES = np.array([[0, 1], [1, 2], [2, 0], [2, 3], [0, 3], [1, 3]], dtype=np.int32)
 

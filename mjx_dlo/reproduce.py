@@ -357,7 +357,7 @@ def _available(eval_args: list[str], slots: set[str]) -> list[str]:
     rewards = [r for r in eval_args[eval_args.index("--rewards") + 1:eval_args.index("--orientation")]
                if f"position:{r}" in slots]
     out = (["--compare", *compare] if compare else []) + (["--rewards", *rewards] if rewards else [])
-    return out + (["--orientation"] if "orientation" in slots else [])
+    return out + (["--orientation"] if {"orientation", "orientation:one_shot"} <= slots else [])  # both kinds
 
 
 if __name__ == "__main__":

@@ -26,8 +26,6 @@ from mjx_dlo.transforms import (
     rotation_error,
 )
 
-jax.config.update("jax_enable_x64", True)
-
 N_JOINTS = 7
 HOME_Q = (0.0, 0.0, 0.0, -math.pi / 2, 0.0, math.pi / 2, math.pi / 4)
 REASONS = ("ok", "position error", "orientation error", "joint limit", "non-finite")

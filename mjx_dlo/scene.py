@@ -25,8 +25,6 @@ from flax import struct
 
 from mjx_dlo import flex, robot
 
-jax.config.update("jax_enable_x64", True)
-
 ASSETS = Path(__file__).resolve().parent / "assets"
 
 #: Bar geometry of the paper (REFERENCE.md): top 2.4 cm above the home TCP, axis at x = 0.554, y = 0.

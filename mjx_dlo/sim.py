@@ -32,8 +32,6 @@ from mjx_dlo import flex, robot, scene
 from mjx_dlo.scene import SceneModel, SceneParams
 from mjx_dlo.transforms import mat_to_quat, rotation_error
 
-jax.config.update("jax_enable_x64", True)
-
 #: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
 REASONS = (*robot.REASONS, "no equilibrium")
 #: Longest TCP move (m) and turn (rad) between two sub-steps along a commanded path (the JAX engine's
@@ -111,8 +109,12 @@ def features(model: SceneModel, state: SimState) -> jax.Array:
     return scene.feature_points(model, state.x)
 
 
+@jax.jit
 def settle(model: SceneModel, state: SimState) -> SimState:
-    """Bring the bar to static equilibrium with the gripper where it is (e.g. after editing ``x``)."""
+    """Bring the bar to static equilibrium with the gripper where it is (e.g. after editing ``x``).
+
+    Compiled once per scene structure (the model is an argument of the jitted function), also when called eagerly
+    in a Python loop."""
     pos, rot = robot.tcp_pose(model.arm, state.q)
     x, info = flex.solve_static(model.flex, state.x, scene.held_positions(model, pos, rot))
     return state.replace(x=x, v=jnp.zeros_like(x), iterations=info.iterations, residual=info.residual)
@@ -134,6 +136,12 @@ def joint_path_substeps(
     return jnp.clip(n, 1, max_substeps).astype(jnp.int32)
 
 
+#: The options of :func:`move_tcp`, static arguments of its compiled program (hashed by value).
+MOVE_OPTIONS = ("max_substep", "max_subrot", "max_substeps", "xtol", "ftol", "xtol_path", "max_iter", "chord",
+                "carry", "chord_path")
+
+
+@functools.partial(jax.jit, static_argnames=MOVE_OPTIONS)
 def move_tcp(
     model: SceneModel,
     state: SimState,
@@ -153,7 +161,9 @@ def move_tcp(
 ) -> SimState:
     """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
 
-    Pure and jit / vmap-able. A command the arm cannot follow (joint limits, IK error over 1 cm, non-finite
+    Pure and jit / vmap-able. Compiled once per scene structure and option values (the model's arrays are
+    arguments of the jitted function, not constants), so eager calls in a Python loop reuse one program.
+    A command the arm cannot follow (joint limits, IK error over 1 cm, non-finite
     input), or one after which no equilibrium is found, leaves the state as it was with ``rejected`` set and
     ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
 

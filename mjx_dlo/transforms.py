@@ -8,8 +8,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-jax.config.update("jax_enable_x64", True)
-
 
 def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
     """Hamilton product a * b of two (4,) quaternions (rotation b first, then a)."""

@@ -76,5 +76,6 @@ def test_other_scene_or_simulator_version_is_a_clear_error(copy, model):
     np.savez(copy / "other.npz", **{**data, "scene_hash": "0" * 64})
     with pytest.raises(ValueError, match="another scene"):
         goals.load(copy / "other.npz", model)
+    (copy / artifacts.MANIFEST).write_text(json.dumps(man))
     with pytest.raises(artifacts.ArtifactError, match="no shipped agent"):
         artifacts.agent("position:dtw", 0, copy)

@@ -234,6 +234,11 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
     for cmd in ("python train.py agent=ac6", "python train.py agent=position\n",
                 "python train.py agent=orientation\n", "--train-missing"):
         assert cmd in r.stderr, r.stderr
+    # multiac6-oracle, the spelling a shell leaves alone, is MultiAC6*: Agent_p alone
+    r = subprocess.run([sys.executable, "eval.py", "--compare", "multiac6-oracle", "--outputs", str(tmp_path)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "python train.py agent=position\n" in r.stderr, r.stderr
+    assert "agent=orientation" not in r.stderr, r.stderr
 
 
 def test_report_sections_per_engine():

@@ -52,7 +52,8 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch):
     verified artifacts with validation curves and makes the tables from them."""
     monkeypatch.setenv("MJX_DLO_CACHE", str(tmp_path / "cache"))
     root, out = tmp_path / "root", tmp_path / "out"
-    argv = ["--agents", "orientation", "position:max", "--seeds", "0", "--root", str(root), "--out", str(out),
+    argv = ["--agents", "orientation", "orientation:one_shot", "position:max", "--seeds", "0", "--root", str(root),
+            "--out", str(out),
             "--n-per-zeta", "1", "--train-args", "num_envs=4 episodes=2 episode_length=3 updates_per_step=1 "
             "batch_size=8 checkpoint_every=1 log_every=3 hidden=[32,32]", "--eval-args=--no-pictures --steps 3",
             "--no-progress"]
@@ -68,7 +69,7 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch):
     curve = read_csv(artifacts.agent_path("position:max", 0, root) / "curve.csv")
     assert [int(c["transitions"]) for c in curve] == [12, 24] and all(0 <= float(c["success"]) <= 1 for c in curve)
     compare = read_csv(out / "eval" / "compare.csv")
-    assert {x["agent"] for x in compare} == {"multiac6", "multiac6*"}
+    assert {x["agent"] for x in compare} == {"multiac6", "multiac6-oneshot", "multiac6*"}
     assert (out / "eval" / "orientation.csv").is_file() and (out / "learning_curves.png").is_file()
 
 

@@ -27,6 +27,9 @@ from mjx_dlo.evaluate.episodes import Episodes, concat_goals, run_episodes, subs
 from mjx_dlo.scene import SceneModel
 
 AGENTS = ("ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*")
+#: Other spellings accepted on the command line: ``multiac6-oracle`` needs no quoting in a shell (zsh expands an
+#: unquoted ``multiac6*`` as a file pattern and fails with "no matches found").
+ALIASES = {"multiac6-oracle": "multiac6*"}
 #: The trained policies (run "slots") each agent needs: position:<reward> is Agent_p trained with that reward;
 #: orientation the paper's stepped Agent_o, orientation:one_shot the authors' one-shot one.
 NEEDS = {"ac3": ("ac3",), "ac6": ("ac6",), "multiac6": ("position:max", "orientation"),

@@ -16,14 +16,14 @@ from mjx_dlo.evaluate import agents as agents_lib
 from mjx_dlo.evaluate import runs as runs_lib
 
 EXAMPLES = """examples:
-  python eval.py --compare ac3 ac6 multiac6 'multiac6*'    # Table II from the shipped agents, every seed
+  python eval.py --compare ac3 ac6 multiac6 multiac6-oracle  # Table II from the shipped agents, every seed
   python eval.py --compare multiac6 --outputs outputs      # the newest of your own runs in outputs/<agent>/
   python eval.py --rewards max mean sum dtw                # Table I: Agent_p trained with each reward
   python eval.py --orientation                             # Table III: Agent_o alone
   python eval.py --robustness                              # MultiAC6 on the paper's bar variants, zeta error
   python eval.py --compare multiac6 --backend jax mujoco   # MuJoCo's C engine stepping the bar
   python eval.py --compare multiac6 --runs position=outputs/position/RUN orientation=outputs/orientation/RUN
-  python eval.py --compare multiac6 multiac6* --goals-per-set 50 --report    # a quick look, into docs/RESULTS.md
+  python eval.py --compare multiac6 multiac6-oracle --goals-per-set 50 --report    # a quick look, into docs/RESULTS.md
 """
 
 
@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     what = ap.add_argument_group("what to evaluate")
     what.add_argument("--compare", nargs="+", metavar="AGENT",
-                      help=f"Table II: agents among {', '.join(agents_lib.AGENTS)}")
+                      help=f"Table II: agents among {', '.join(agents_lib.AGENTS)} (multiac6-oracle: multiac6*, "
+                           "no quoting needed)")
     what.add_argument("--rewards", nargs="+", metavar="REWARD",
                       help=f"Table I: MultiAC6* with Agent_p trained with each reward ({', '.join(rewards.NAMES)})")
     what.add_argument("--orientation", action="store_true", help="Table III: Agent_o alone (1 and 3 steps)")
@@ -97,6 +98,8 @@ def needed_slots(args) -> list[str]:
 def check_args(ap: argparse.ArgumentParser, args) -> None:
     if not (args.compare or args.rewards or args.orientation or args.robustness):
         ap.error("nothing to evaluate: pass --compare, --rewards, --orientation and / or --robustness")
+    if args.compare:
+        args.compare = list(dict.fromkeys(agents_lib.ALIASES.get(a, a) for a in args.compare))
     for a in args.compare or []:
         if a not in agents_lib.AGENTS:
             ap.error(f"unknown agent {a!r} for --compare; choose from {', '.join(agents_lib.AGENTS)}")
