@@ -1,12 +1,13 @@
 """The JAX engine's ratio to MuJoCo C measured in alternating rounds, so that the machine's drift cancels.
 
 ``benchmarks.sim`` times MuJoCo C and each JAX batch size minutes apart. On a shared VM whose speed moves by up
-to 2x within minutes, a ratio of two such rates can be off by as much (its 2026-12-18 table put 256 environments
-at 19.0x, with MuJoCo C timed in a slow spell; these rounds gave 9.5-10.8x that hour). Here one process runs both
-engines' random walks in alternating rounds of a few seconds and computes a ratio per round from two rates
-measured next to each other. MuJoCo C runs each candidate timestep every round, and the fastest of them that
-round sets the ratio (the conservative choice for the JAX engine). Each round also reports the share of CPU time
-that the kernel counted as stolen by the hypervisor (``steal`` in ``/proc/stat``).
+to 2x within minutes, a ratio of two such rates can be off by as much (a table of it put 256 environments at
+19.0x, with MuJoCo C timed in a slow spell, where these rounds gave 9.5-10.8x in the same hour:
+``benchmarks/RESULTS.md``, "Alternating rounds"). Here one process runs both engines' random walks in
+alternating rounds of a few seconds and computes a ratio per round from two rates measured next to each other.
+MuJoCo C runs each candidate timestep every round, and the fastest of them that round sets the ratio (the
+conservative choice for the JAX engine). Each round also reports the share of CPU time that the kernel counted
+as stolen by the hypervisor (``steal`` in ``/proc/stat``).
 
     python -m benchmarks.ab                                   # 256 environments on 2 host devices, 2 s and 1 s
     python -m benchmarks.ab --batch 1024 --timesteps 2.0 --rounds 9

@@ -12,8 +12,9 @@ the reference, MuJoCo C's converged dynamics (h = 20 ms, settled below 1e-5 m/s)
    at rest, on all cores): the reference, and each candidate timestep (settled below 1e-4 m/s, as the speed
    benchmarks run it);
 3. the JAX engine runs them again with each named set of options (``default``; ``converged``:
-   :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged, the defaults before 2026-12-18;
-   ``2026-12-18``, the path options of the sixteenth session's defaults; all with today's line search);
+   :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged; ``substep-1.25cm``: one Newton
+   iteration per intermediate sub-step of 1.25 cm, its two steps at the same pose; all three with the same
+   Newton step and line search, :func:`mjx_dlo.flex.newton_move`);
 4. per control step and setting, the largest feature-point distance to the reference: within 1 mm is the
    same equilibrium, more than 1 cm apart the other branch.
 
@@ -101,18 +102,21 @@ def compare(iterations: np.ndarray, dist: np.ndarray) -> dict:
 
 
 #: The names of :func:`settles` (listed here so that argument parsers need not import JAX).
-SETTLES = ("default", "converged", "2026-12-18")
+SETTLES = ("default", "converged", "substep-1.25cm")
 
 
 def settles() -> dict[str, dict]:
     """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults; ``converged``,
-    :data:`sim.CONVERGED_PATH` (the defaults before 2026-12-18); ``2026-12-18``, the path options of the
-    sixteenth session's defaults (one factorisation per intermediate sub-step of 1.25 cm, its two steps at the
-    same pose). Options only: all three take today's Newton step and line search (``flex.newton_move``)."""
+    :data:`sim.CONVERGED_PATH` (every intermediate equilibrium converged, the reference path);
+    ``substep-1.25cm``, one Newton iteration per intermediate sub-step of 1.25 cm with its two steps at the
+    same pose, the default path without chord steps along it. So ``default`` against ``substep-1.25cm`` is
+    what the chord path saves, and ``substep-1.25cm`` against ``converged`` what one iteration per
+    intermediate sub-step saves. Options only: all three take the same Newton step and line search
+    (``flex.newton_move``)."""
     from mjx_dlo import sim
 
     return {"default": {}, "converged": dict(sim.CONVERGED_PATH),
-            "2026-12-18": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
+            "substep-1.25cm": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
 
 
 def parse_options(items: list[str]) -> dict:

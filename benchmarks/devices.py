@@ -1,10 +1,10 @@
 """Stress run of ``sim.move_tcp_batch`` split over several host (CPU) devices, with a hang watchdog.
 
-XLA's CPU runtime has hung on 2 host devices for some programs: every thread idle, the result never ready
-(``benchmarks/RESULTS.md``). This runs the same random TCP commands as ``benchmarks/sim.py`` for many control
-steps (the bars start over from rest every ``--reset`` steps, so they stay in the pose box) and reports either
-the rate or, when one control step takes longer than ``--watchdog`` seconds, that it hung. The process exits
-with status 0 when every step finished, 3 on a hang.
+XLA's CPU runtime hangs on 2 host devices for some programs: every thread idle, the result never ready
+(``benchmarks/RESULTS.md``, "Hangs of XLA's CPU runtime on host devices"). This runs the same random TCP
+commands as ``benchmarks/sim.py`` for many control steps (the bars start over from rest every ``--reset``
+steps, so they stay in the pose box) and reports either the rate or, when one control step takes longer than
+``--watchdog`` seconds, that it hung. The process exits with status 0 when every step finished, 3 on a hang.
 
     python -m benchmarks.devices                          # 2 devices, 256 environments, chunk 64, 24 steps
     python -m benchmarks.devices --batch 512 --steps 40   # 256 environments per device

@@ -10,9 +10,9 @@ other branch, over 1 cm apart, are counted). MuJoCo runs that setting again afte
 of its two runs sets the table's ratios. The machine's speed drifts by up to 2x within minutes, so the headline
 ratio (256 environments) is measured once more by ``benchmarks.ab``: both engines in one process, in alternating
 rounds of a few seconds, a ratio per round. The packed rows on several devices, and the rounds, also run the
-JAX engine with ``sim.CONVERGED_PATH`` (its defaults before 2026-12-18; ``--no-converged`` skips them). Also
-reported: compile time, Newton iterations, peak memory (in a subprocess per batch size), and a profile of one
-Newton iteration (one chunk of bent bars on one core, as each host device runs it).
+JAX engine with ``sim.CONVERGED_PATH`` (every intermediate equilibrium converged; ``--no-converged`` skips
+them). Also reported: compile time, Newton iterations, peak memory (in a subprocess per batch size), and a
+profile of one Newton iteration (one chunk of bent bars on one core, as each host device runs it).
 
     python -m benchmarks.sim --devices 2          # the full table (about 15 minutes on 2 cores)
     python -m benchmarks.sim --batches 1 64 --steps 3 --mujoco-envs 4     # quick look
@@ -171,7 +171,7 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
     Comparing the ends of two separate walks instead lets differences of one step carry into the next and,
     with few environments, hides them in the median: a 50 s timestep passed that way (16 walks, median
     0.06 mm), while from the same starts the 90th percentile of its control steps on the same branch was 4.7 mm
-    (``benchmarks/RESULTS.md``, eleventh session)."""
+    (``benchmarks/RESULTS.md``, "MuJoCo C's timestep")."""
     import jax
 
     from benchmarks.branches import distance, run_jax, run_mujoco
@@ -197,8 +197,8 @@ def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
 
     The inputs are bent bars at equilibrium after one random control step, with the gripper then moved by
     2 mm: there the exact Hessian is positive definite, as on the common path. (Bars perturbed by random noise
-    are mostly indefinite, and LAPACK's Cholesky stops at the first negative pivot, which made the
-    factorisation look cheaper than it is: ``benchmarks/RESULTS.md``, ninth session.)"""
+    are mostly indefinite, and LAPACK's Cholesky stops at the first negative pivot, which makes the
+    factorisation look cheaper than it is: ``benchmarks/RESULTS.md``, "Block Cholesky and block solve".)"""
     import jax
     import jax.numpy as jnp
 
@@ -328,7 +328,7 @@ def main() -> None:
         if args.devices > 1 and b % args.devices == 0:  # packed, each device settling its own share
             env = {"XLA_FLAGS": xla_flags_with_host_devices(args.devices)}
             configs.append((args.devices, args.chunk, env))
-            if args.converged and b > 1:  # the same with sim.CONVERGED_PATH (the defaults before 2026-12-18)
+            if args.converged and b > 1:  # the same with sim.CONVERGED_PATH (the reference path)
                 configs.append((args.devices, args.chunk, env, -1, "converged"))
         reference = None  # the default run's final feature points, (b, 4, 3) m
         for devices, chunk, env, *chord in configs:

@@ -4,14 +4,15 @@ The control step is the one of :class:`mjx_dlo.mujoco_backend.MujocoBackend` (an
 IK on the host per world, the joint path in ``sim.joint_path_substeps`` sub-steps (one step each, the arm
 written kinematically before and after every step), then settling until the fastest bar vertex is slower
 than ``settle_tol`` (1e-4 m/s). Warp runs the sub-steps and the settle loop for all worlds at once; a batch
-keeps stepping until its last world has settled, and a world that settled earlier is put back to its state
-at that step (what MuJoCo C returns). Every engine gets the
+keeps stepping until its last world has settled, and a world that settled before the last one is put back to
+its state at its own settling step (what MuJoCo C returns). Every engine gets the
 same random TCP commands (``benchmarks.sim.commands``, gripper down); one untimed warm-up control step comes
 first. Warp steps a copy of the backend's model with the CG solver, since its discrete integrator refuses
 Newton for a flex attached to the arm; MuJoCo C keeps Newton. Also reported: Warp's settled feature points
 against MuJoCo C's (and the JAX engine's), per world the largest coordinate difference, median and max over worlds
-(more than 1 cm apart: buckled to the other side, counted). The default timestep is the 1 s that
-``benchmarks/sim.py`` picked for MuJoCo C in ``benchmarks/RESULTS.md``.
+(more than 1 cm apart: buckled to the other side, counted). The default timestep is 1 s, where MuJoCo C's
+settled shapes are within 0.4 mm of the JAX equilibrium in 90% of control steps (``benchmarks/sim.py`` times
+MuJoCo C at 2 s), and the timestep of the figures in ``benchmarks/RESULTS.md``, "MJX-Warp on the CPU".
 
     taskset -c 0 python -m benchmarks.warp                                   # worlds 1 16, 2 steps, 2000 iterations
     taskset -c 0 python -m benchmarks.warp --worlds 2 --steps 1 --iterations 200 --no-jax   # quick look
@@ -81,8 +82,8 @@ def warp_worlds(backend, mjm, wm, nworld: int) -> WarpWorlds:
 def warp_move_tcp(backend, w: WarpWorlds, pos, quat, max_settle_steps: int, keep_stepping: bool = False) -> dict:
     """One control step for all worlds: host IK per world, the joint path sub-steps, then settle.
 
-    The batch steps until every world has met the speed criterion after its path. A world that met it earlier
-    keeps stepping with the others, but its state is put back to the one at that step afterwards (what
+    The batch steps until every world has met the speed criterion after its path. A world that met it before
+    the others keeps stepping with them, but its state is put back to the one at that step afterwards (what
     ``MujocoBackend.move_tcp`` returns), unless ``keep_stepping``: then it ends with the batch's last step.
 
     Returns per-world ``steps`` (steps until the world first met the speed criterion after its path, as
@@ -224,7 +225,7 @@ def main() -> None:
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 16], help="batch sizes (Warp nworld)")
     ap.add_argument("--steps", type=int, default=2, help="timed control steps per batch size")
     ap.add_argument("--timestep", type=float, default=1.0,
-                    help="MuJoCo timestep, s, for C and Warp (default: the 1 s that benchmarks/sim.py picked for C in "
+                    help="MuJoCo timestep, s, for C and Warp (default: 1 s, the timestep of the figures in "
                          "benchmarks/RESULTS.md)")
     ap.add_argument("--iterations", type=int, nargs="+", default=[default_iterations],
                     help="Warp PCG iterations (opt.iterations); several: a sweep (MuJoCo C keeps its own)")

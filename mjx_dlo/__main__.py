@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
     f_jax = np.asarray(sim.features(model, state))
 
     # MuJoCo C at its default 20 ms step, and at 2 s: its fastest timestep that still settles to the same shape
-    # (benchmarks/RESULTS.md, eleventh session), the one the benchmarks compare against.
+    # (benchmarks/RESULTS.md, "MuJoCo C's timestep"), the one the benchmarks compare against.
     t_mj, f_mj = {}, {}
     for h in MUJOCO_TIMESTEPS:
         ref = sim.MujocoBackend(model, timestep=h)

@@ -194,11 +194,12 @@ def _pair_edge_vectors(fm: FlexModel, x: jax.Array) -> jax.Array:
 
     Coordinate-major (x (nvert, 3) -> (3, ...)) so that the dot products over the 3 coordinates are sums of
     three arrays, not reductions over a minor axis of length 3, which XLA's CPU backend compiles into slow
-    library reductions (``benchmarks/RESULTS.md``, eighth session)."""
+    library reductions (``benchmarks/RESULTS.md``, "Elastic force and Hessian kernels")."""
     xl = x.T.reshape(3, fm.n_layers, fm.n_per)
     xp = jnp.concatenate([xl[:, :-1], xl[:, 1:]], axis=2)  # (3, pairs, 2 n_per)
     # Static slices, not an index gather: XLA's CPU fusion emitters compile the gather into a separate
-    # transposed copy, which made the elastic force 2x slower (benchmarks/RESULTS.md, seventh session).
+    # transposed copy, which makes the elastic force 2x slower (benchmarks/RESULTS.md, "Elastic force and
+    # Hessian kernels").
     return jnp.stack([xp[:, :, a] - xp[:, :, b] for a, b in fm.pair_edges], axis=2)
 
 
@@ -356,7 +357,7 @@ def _gram(a: jax.Array, b: jax.Array) -> jax.Array:
 
     Written as a sum of outer products over k, which XLA's CPU backend fuses into one loop; for these small
     matrices (k = 19 edges, m = n = 12) that is about 25% faster than its batched matrix product
-    (``benchmarks/RESULTS.md``, eighth session)."""
+    (``benchmarks/RESULTS.md``, "Elastic force and Hessian kernels")."""
     out = jnp.zeros(a.shape[:-2] + (a.shape[-1], b.shape[-1]), jnp.result_type(a, b))
     for k in range(a.shape[-2]):
         out = out + a[..., k, :, None] * b[..., k, None, :]
@@ -397,8 +398,8 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
 
     # A fori_loop indexing the blocks, not a lax.scan over them: under vmap a scan's inputs and outputs are
     # transposed to put the block axis first, and XLA fuses the Hessian's assembly into those transposes
-    # (measured: Hessian + factor 1.04-1.15x slower, benchmarks/RESULTS.md, ninth session). Not unrolled either:
-    # XLA then fuses the assembly of all blocks into each step (1.5x slower, eighth session).
+    # (measured: Hessian + factor 1.04-1.15x slower). Not unrolled either: XLA then fuses the assembly of all
+    # blocks into each step (1.5x slower). Both: benchmarks/RESULTS.md, "Block Cholesky and block solve".
     at = functools.partial(jax.lax.dynamic_index_in_dim, keepdims=False)
     put = functools.partial(jax.lax.dynamic_update_index_in_dim, axis=0)
 
@@ -415,9 +416,9 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
 def _cholesky(a: jax.Array) -> jax.Array:
     """Lower Cholesky factor of the symmetric ``a`` (..., b, b), NaN where it is not positive definite.
 
-    ``jnp.linalg.cholesky`` first symmetrises its input, (a + a^T) / 2, which took about half as long as
-    LAPACK's factorisation of a 12 x 12 block itself (profile, ``benchmarks/RESULTS.md``, ninth session);
-    the blocks here are symmetric as built."""
+    ``jnp.linalg.cholesky`` first symmetrises its input, (a + a^T) / 2, which takes about half as long as
+    LAPACK's factorisation of a 12 x 12 block itself (profile, ``benchmarks/RESULTS.md``, "Block Cholesky and
+    block solve"); the blocks here are symmetric as built."""
     return jax.lax.linalg.cholesky(a, symmetrize_input=False)
 
 
@@ -425,7 +426,7 @@ def _lower_inverse(lower: jax.Array) -> jax.Array:
     """L^-1 of lower-triangular L (..., b, b), by forward substitution written out row by row.
 
     For 12 x 12 blocks under ``vmap`` this is about 1.7x as fast as a batched triangular solve against the
-    identity (``benchmarks/RESULTS.md``, eighth session)."""
+    identity (``benchmarks/RESULTS.md``, "Block Cholesky and block solve")."""
     b = lower.shape[-1]
     eye = jnp.eye(b, dtype=lower.dtype)
     rows = []
@@ -442,8 +443,8 @@ def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Arra
 
     Block forward substitution (y_k = L_k^-1 (rhs_k - M_{k-1}^T y_{k-1})) and back substitution
     (z_k = L_k^-T (y_k - M_k z_{k+1})), unrolled at trace time, each step a matrix-vector product: twice as
-    fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``, eighth session);
-    ``tests/test_flex.py`` checks it against dense solves."""
+    fast under ``vmap`` as triangular solves in a ``lax.scan`` (``benchmarks/RESULTS.md``, "Block Cholesky and
+    block solve"); ``tests/test_flex.py`` checks it against dense solves."""
     inv, ms = factor
     n = rhs.shape[0]
     ys = [inv[0] @ rhs[0]]
@@ -571,7 +572,7 @@ def newton_move(
     # another pose. Either kind backtracks to the longest of 1/2 ... 1/16 that passes when those fail (a step
     # past a buckling point often overshoots). The line energy is an exact quartic, so each length costs a
     # few scalar operations. (From the same 1,536 starts, 13% fewer Newton iterations per control step than
-    # 1, 3, 9 alone, the same branches; ``benchmarks/RESULTS.md``, eighteenth session.)
+    # 1, 3, 9 alone, the same branches; ``benchmarks/RESULTS.md``, "Line search".)
     cap = MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300)
     longer = jnp.where(shift > 0, jnp.maximum(jnp.minimum(_LONGER, cap), 1.0), 1.0)
     best_u = jnp.where(shift > 0, 1.0, _line_minimiser(coef, _BACKTRACK[-1], jnp.minimum(2.0, cap)))

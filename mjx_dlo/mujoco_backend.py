@@ -31,7 +31,7 @@ from mjx_dlo.scene import SceneModel
 ARM_ARMATURE = 1e9
 #: Longest TCP move (m) of one mj_step while the arm follows a commanded path (turns: ``sim.MAX_SUBROT``).
 #: The JAX engine's path is finer (``sim.MAX_SUBSTEP``); fewer steps here make MuJoCo's control step no
-#: slower, and every comparison of the two engines (tests, ``benchmarks/``) was measured with this one.
+#: slower, and every comparison of the two engines (tests, ``benchmarks/``) runs MuJoCo C with this one.
 MAX_SUBSTEP = 0.015
 
 
@@ -92,10 +92,10 @@ class MujocoBackend:
     Args:
       model: a loaded scene (``sim.load(...)``).
       timestep: the C engine's step, s. Small steps follow the bar's dynamics; large ones settle it in fewer
-        steps. On the paper's bar, a control step took about 58 mj_steps at 20 ms and 11 at 2 s, the largest
+        steps. On the paper's bar, a control step takes about 58 mj_steps at 20 ms and 11 at 2 s, the largest
         timestep whose settled feature points stay within 1 mm of the JAX equilibrium in 90% of control
         steps; at larger ones the velocity stop (``settle_tol``) leaves the bar short of its equilibrium
-        (``benchmarks/RESULTS.md``, eleventh session).
+        (``benchmarks/RESULTS.md``, "MuJoCo C's timestep").
       settle_tol: settle until the fastest vertex is slower than this, m/s.
       max_settle_steps: give up settling after this many steps (``MjState.settled`` is then False).
       max_substep, max_subrot, max_substeps: the gripper path is followed in as many steps as

@@ -41,9 +41,9 @@ class Arm:
     """Kinematic constants of the Panda chain link1..link7, hand (copied out of an MjModel).
 
     The constant rotations (MuJoCo's body and site quaternions) are stored as matrices, computed once here,
-    so that a traced :func:`tcp_pose` converts no quaternion. Converted inside the chain, they made up about
+    so that a traced :func:`tcp_pose` converts no quaternion. Converted inside the chain, they make up about
     half of the 15,147 operations of a traced control step (``jit(vmap(move_tcp))``: 8,366 without them;
-    ``benchmarks/RESULTS.md``, fifteenth session).
+    ``benchmarks/RESULTS.md``, "Compilation and the test suite").
     """
 
     base_pos: jax.Array  # (3,) world position of link0 at qpos0

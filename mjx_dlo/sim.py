@@ -8,11 +8,11 @@
 
 A control step (the paper's "move, then settle until still") is quasi-static: the arm's IK solves for the
 commanded TCP pose (a command it cannot follow is rejected and reported, the state kept), the gripper moves
-along the straight joint-space path to it in sub-steps no longer than ``max_substep`` metres /
+along the straight joint-space path to it in sub-steps of at most ``max_substep`` metres /
 ``max_subrot`` radians at the TCP, and after each sub-step the bar is moved toward static equilibrium by
-Newton iterations (:func:`mjx_dlo.flex.newton_step`), warm-started from the previous sub-step, so the bar
-follows the equilibrium branch the path leads it along (the side a compressed bar buckles to depends on the
-path). The last sub-step ends in equilibrium, converged to ``xtol`` and ``ftol``.
+Newton iterations (:func:`mjx_dlo.flex.newton_step`), warm-started from the last sub-step's equilibrium,
+so the bar follows the equilibrium branch the path leads it along (the side a compressed bar buckles to depends
+on the path). The last sub-step ends in equilibrium, converged to ``xtol`` and ``ftol``.
 """
 
 from __future__ import annotations
@@ -38,17 +38,18 @@ REASONS = (*robot.REASONS, "no equilibrium")
 #: defaults; MuJoCo's C engine follows the path in steps of its own, ``mujoco_backend.MAX_SUBSTEP``).
 MAX_SUBSTEP = 0.01
 MAX_SUBROT = 0.075
-#: The path options of :func:`move_tcp` before 2026-12-18 (``sim.move_tcp(..., **sim.CONVERGED_PATH)``):
-#: every intermediate equilibrium converged to 1e-5 m, sub-steps of 1.5 cm, the gripper's motion carried
-#: down the bar in full, and two steps per factorisation at the same pose. The defaults take one Newton or
-#: chord step per intermediate sub-step instead, on a finer path, with one factorisation serving up to three
-#: sub-steps (``chord_path``). Both end in equilibrium to the same tolerances. From the same 1,536 starts
-#: (``python -m benchmarks.branches``, seeds 0 and 1, 2026-12-18) the defaults took 3.7 Newton iterations
-#: (factorisations) per control step against 7.9, and ended on the other branch than MuJoCo C's converged
-#: dynamics in 41 control steps against 44 (MuJoCo C at h = 2 s, the timestep the speed benchmarks compare
-#: against: 144; ``benchmarks/RESULTS.md``). The trained agents of ``docs/RESULTS.md`` were made with these
-#: options and the line search of :func:`mjx_dlo.flex.newton_move` before its backtracking (eighteenth session):
-#: ``git checkout 73d997f`` for that simulator exactly.
+#: Path options of :func:`move_tcp` that converge every intermediate equilibrium
+#: (``sim.move_tcp(..., **sim.CONVERGED_PATH)``): each sub-step solved to 1e-5 m, sub-steps of 1.5 cm, the
+#: gripper's motion carried down the bar in full, and two steps per factorisation at the same pose. The
+#: defaults take one Newton or chord step per intermediate sub-step instead, on a finer path, with one
+#: factorisation serving up to three sub-steps (``chord_path``). Both end in equilibrium to the same
+#: tolerances. These options are the reference that the cheaper default path is checked against: the statics
+#: tests run both against MuJoCo C, and the benchmarks compare their speed and branches (``--settle
+#: converged``). From the same 1,536 starts (``python -m benchmarks.branches``, seeds 0 and 1) the defaults take
+#: 3.7 Newton iterations (factorisations) per control step against 7.9, and end on the other branch than
+#: MuJoCo C's converged dynamics in 41 control steps against 44 (MuJoCo C at h = 2 s, the timestep the speed
+#: benchmarks compare against: 144; ``benchmarks/RESULTS.md``, "Branches: which equilibrium a control step
+#: reaches").
 CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0, "chord": 1,
                                    "chord_path": False})
 
@@ -176,8 +177,8 @@ def move_tcp(
     the steps after one that ends an intermediate sub-step are taken at the next sub-steps' gripper poses, so
     one factorisation serves up to 1 + ``chord`` sub-steps; without it, all 1 + ``chord`` steps are taken at
     the same pose and judged together. The final equilibrium is converged to ``xtol`` and ``ftol``.
-    :data:`CONVERGED_PATH` converges every intermediate equilibrium instead (the earlier defaults: the same
-    final accuracy, about twice the iterations).
+    :data:`CONVERGED_PATH` converges every intermediate equilibrium instead (the same final accuracy at about
+    twice the Newton iterations: the reference path the defaults are checked against).
 
     Args:
       max_substep, max_subrot: longest TCP move (m) / turn (rad) between two equilibria along the path.
@@ -369,8 +370,8 @@ def move_tcp_batch(
     pay for a full chunk each. ``inner=1`` (the default) repacks after every iteration: a round costs no more
     than the iterations in it, and a finished environment leaves its slot at once. (With 2, an environment
     that finishes after an odd count holds its slot for one more iteration: at 128 environments per device
-    the rounds computed 11.7% more environment-iterations than were needed, against 6.2% with 1;
-    ``benchmarks/RESULTS.md``, tenth session.)
+    the rounds compute 11.7% more environment-iterations than are needed, against 6.2% with 1;
+    ``benchmarks/RESULTS.md``, "Batching and packing".)
     Arguments as :func:`move_tcp`.
 
     ``mesh``: a 1-D device mesh to split the batch over (``jax.shard_map``): each device packs and settles
@@ -444,15 +445,16 @@ def _packed(model: SceneModel, opts: _Settle, chunk: int, inner: int, states: Si
 #: Largest chunk :func:`move_tcp_batch` packs into on several host (CPU) devices. With 128, XLA's CPU runtime
 #: hung on 2 host devices (every thread idle, the result never ready) in 5 of 5 runs, at 128 and at 256
 #: environments per device; 64 ran every benchmark and 100 control steps in a row without a hang
-#: (``benchmarks/RESULTS.md``). The cap is not a guarantee: a variant of the block solve (matrix-vector products
-#: only) hung at 64 too. ``python -m benchmarks.devices`` checks a program for it, with a watchdog.
+#: (``benchmarks/RESULTS.md``, "Hangs of XLA's CPU runtime on host devices"). The cap is not a guarantee: a
+#: variant of the block solve (matrix-vector products only) hung at 64 too. ``python -m benchmarks.devices``
+#: checks a program for it, with a watchdog.
 MAX_MESH_CHUNK = 64
 
 
 #: Most environments :func:`move_tcp_batch` settles at a time on each of several host (CPU) devices. With 512
 #: per device (1024 on 2 host devices, chunk 64) XLA's CPU runtime hung, every thread idle, in each of 8 runs
 #: (with and without several XLA flags); 256 per device ran, and so did 512 and 1024 per device settled in
-#: slices of 256 (``benchmarks/RESULTS.md``, seventh session).
+#: slices of 256 (``benchmarks/RESULTS.md``, "Hangs of XLA's CPU runtime on host devices").
 MAX_MESH_BATCH = 256
 
 
@@ -473,7 +475,8 @@ def mesh_chunk(chunk: int, mesh: Mesh) -> int:
 def chunk_sizes(chunk: int, n_env: int, levels: int = 4) -> tuple[int, ...]:
     """The chunk sizes :func:`move_tcp_batch` packs into, ascending: ``chunk`` (at most ``n_env``) halved
     ``levels - 1`` times, down to 1. A chunk of 64 costs about as much per environment and Newton iteration as
-    one of 16 (measured: ``benchmarks/RESULTS.md``), so the smaller sizes waste little on the stragglers."""
+    one of 16 (measured: ``benchmarks/RESULTS.md``, "Batching and packing"), so the smaller sizes waste little
+    on the stragglers."""
     top = max(1, min(chunk, n_env))
     return tuple(sorted({max(1, top >> k) for k in range(levels)}))
 

@@ -1,11 +1,12 @@
-"""Shared fixtures: the default scene is compiled once per test session.
+"""Shared fixtures: the default scene is compiled once per pytest run (session-scoped fixtures).
 
 The tests compile with LLVM's optimisations off (``--xla_backend_optimization_level=0``, unless ``XLA_FLAGS``
 already sets a level). Most of the suite's time is XLA compiling control steps, and about half of that is
-LLVM optimising the kernels: a packed control step (``sim.move_tcp_batch``) compiled in 26 s instead of 58 s,
-and ran its one step in 0.18 s instead of 0.12 s (``benchmarks/RESULTS.md``, fifteenth session). The HLO
-programs, XLA's own optimisation passes and the IEEE arithmetic are the same; the runtime paths that users
-run at full optimisation are the benchmarks' business. Subprocesses inherit it (see ``two_host_devices``).
+LLVM optimising the kernels: a packed control step (``sim.move_tcp_batch``) compiles in 26 s instead of 58 s,
+and runs its one step in 0.18 s instead of 0.12 s (``benchmarks/RESULTS.md``, "Compilation and the test
+suite"). The HLO programs, XLA's own optimisation passes and the IEEE arithmetic are the same; the runtime
+paths that users run at full optimisation are the benchmarks' business. Subprocesses inherit it (see
+``two_host_devices``).
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ def test_gymnasium_env_checker(small_env):
 def test_vector_env(small_env):
     venv = DloVectorEnv(env=small_env, num_envs=8)
     obs, _ = venv.reset(seed=0)
-    venv.action_space.seed(0)  # the actions were unseeded: a random action could reach a goal early
+    venv.action_space.seed(0)  # seeded: unseeded random actions could reach a goal early
     assert obs.shape == (8, 30)
     ended_early = np.zeros(8, bool)  # reached the goal before the episode length (then reset at once)
     for k in range(4):
