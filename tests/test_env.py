@@ -173,7 +173,11 @@ def test_ac_pose_box_cuts_no_goal_out(model, seen, envs):
     tcp = np.asarray(seen.tcp_pos)
     assert np.all(tcp >= lo - 1e-9) and np.all(tcp <= hi + 1e-9)
     flat = boxes.FLAT_POSE_BOX
-    assert np.any((tcp < flat[0]) | (tcp > flat[1]))  # the flat box would cut some of these goals out
+    # the shipped large test set: the flat box would cut many of its goals out, the union none
+    large = np.asarray(goals.load_or_generate(model, "large", folder=None, progress=False).tcp_pos)
+    outside = np.any((large < flat[0]) | (large > flat[1]), axis=-1)
+    assert outside.mean() > 0.1, outside.mean()
+    assert np.all(large >= lo - 1e-9) and np.all(large <= hi + 1e-9)
     for z in boxes.ZETAS:  # the union holds every orientation's box
         b = boxes.pose_box(z)
         assert np.all(b[0] >= lo) and np.all(b[1] <= hi)

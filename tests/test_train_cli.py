@@ -41,7 +41,7 @@ def test_orientation_agent_trains(tmp_path, cli_env):
     out = tmp_path / "orientation"
     r = run_cli(["agent=orientation", "n_per_zeta=1", f"out={out}", "progress=false"], cli_env)
     rows = read_csv(out / "metrics.csv")
-    assert int(rows[-1]["step"]) == 20 * 100 and float(rows[-1]["transitions"]) == 20 * 100 * 32
+    assert int(rows[-1]["step"]) == 60 * 100 and float(rows[-1]["transitions"]) == 60 * 100 * 32  # the paper's
     m = re.search(r"evaluation on (\d+) goals: success ([\d.]+)", r.stdout)
     assert m and int(m.group(1)) == 8, r.stdout
     assert float(m.group(2)) >= 0.75, r.stdout  # Agent_o is given zeta: it learns to turn the gripper to it
