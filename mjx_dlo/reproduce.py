@@ -73,8 +73,8 @@ class Job:
         return self.slot.split(":")[0]
 
     def command(self) -> list[str]:
-        return ["python", "train.py", *self.overrides, f"seed={self.seed}", f"out={self.folder}", "resume=true",
-                "progress=false", "tensorboard=false"]
+        return ["python", "-m", "mjx_dlo.train", *self.overrides, f"seed={self.seed}", f"out={self.folder}",
+                "resume=true", "progress=false", "tensorboard=false"]
 
 
 def jobs(slots, seeds, out: Path, train_args=()) -> list[Job]:
@@ -91,11 +91,10 @@ def run_config(job: Job) -> dict:
     """The composed Hydra config of a job (what train.py would run)."""
     from hydra import compose, initialize_config_dir
 
-    sys.path.insert(0, str(ROOT))
-    import train  # noqa: F401  (registers the structured schema)
+    from mjx_dlo import train_cli  # registers the structured schema
 
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
-        cfg = compose("config", overrides=[o for o in job.command()[2:] if not o.startswith("out=")])
+    with initialize_config_dir(config_dir=str(train_cli.CONF), version_base=None):
+        cfg = compose("config", overrides=[o for o in job.command()[3:] if not o.startswith("out=")])
     return dict(cfg)
 
 
@@ -154,7 +153,7 @@ def train(job: Job, log=print) -> None:
     log(f"training {job.slot} seed {job.seed}: {shlex.join(job.command())}")
     job.folder.mkdir(parents=True, exist_ok=True)
     with open(job.folder / "train.log", "a") as f:
-        r = subprocess.run([sys.executable, *job.command()[1:]], cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+        r = subprocess.run([sys.executable, *job.command()[1:]], stdout=f, stderr=subprocess.STDOUT)
     if r.returncode != 0:
         raise RuntimeError(f"{shlex.join(job.command())} failed with exit status {r.returncode} "
                            f"(log: {job.folder / 'train.log'})")
@@ -170,9 +169,9 @@ def multirun_commands(todo: list[Job], launcher: str, n_jobs: int) -> list[list[
         base = js[0]
         out = str(base.folder.parent / "s${seed}")
         extra = [f"hydra.launcher.n_jobs={n_jobs}"] if launcher == "joblib" else []
-        cmds.append(["python", "train.py", "--multirun", f"hydra/launcher={launcher}", *extra, *base.overrides,
-                     f"seed={','.join(str(j.seed) for j in js)}", f"out={out}", "resume=true", "progress=false",
-                     "tensorboard=false"])
+        cmds.append(["python", "-m", "mjx_dlo.train", "--multirun", f"hydra/launcher={launcher}", *extra,
+                     *base.overrides, f"seed={','.join(str(j.seed) for j in js)}", f"out={out}", "resume=true",
+                     "progress=false", "tensorboard=false"])
     return cmds
 
 
@@ -307,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.launcher != "none":
             for c in multirun_commands(todo, args.launcher, args.n_jobs):
                 print(f"multirun: {shlex.join(c)}", flush=True)
-                r = subprocess.run([sys.executable, *c[1:]], cwd=ROOT)
+                r = subprocess.run([sys.executable, *c[1:]])
                 if r.returncode != 0:
                     raise RuntimeError(f"{shlex.join(c)} failed with exit status {r.returncode}")
         trained = 0

@@ -486,3 +486,9 @@ def describe(cfg: TrainConfig, env) -> str:
     return (f"{getattr(env, 'mode', '?')}: {cfg.num_envs} envs x {cfg.episodes} episodes x {env.episode_length} "
             f"steps = {per:,} transitions; {cfg.updates_per_step} update(s) of {cfg.workers} x {cfg.batch_size} per "
             f"vector step ({ratio:.2f} samples drawn per transition); replay {cfg.buffer_size:,}")
+
+
+if __name__ == "__main__":  # python -m mjx_dlo.train agent=... (the Hydra CLI, mjx_dlo.train_cli)
+    from mjx_dlo.train_cli import main
+
+    main()

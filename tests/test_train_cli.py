@@ -72,9 +72,9 @@ def test_budget_groups_compose():
     x 300 = 240 x 40 x 100 = 960,000 transitions); command-line keys still win."""
     from hydra import compose, initialize_config_dir
 
-    import train  # noqa: F401  (registers the structured schema)
+    from mjx_dlo import train_cli  # registers the structured schema
 
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+    with initialize_config_dir(config_dir=str(train_cli.CONF), version_base=None):
         paper = compose("config", overrides=["agent=position"])
         fast = compose("config", overrides=["agent=position", "budget=fast"])
         mine = compose("config", overrides=["agent=ac6", "budget=fast", "num_envs=64", "minutes=5"])

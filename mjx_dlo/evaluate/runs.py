@@ -22,7 +22,6 @@ from mjx_dlo import rewards
 from mjx_dlo.ddpg import checkpoint as ckpt
 
 TRAIN_MODES = ("position", "orientation", "ac3", "ac6")
-ROOT = Path(__file__).resolve().parents[2]
 
 
 class MissingRun(LookupError):
@@ -159,7 +158,7 @@ def train_missing(slots: list[str], root: str | Path, train_args: list[str] = ()
                                                 (f"{stamp}-one_shot" if one_shot(slot) else stamp))
         cmd = train_command(slot, list(train_args)) + [f"out={folder}"]
         log(f"training {slot}: {shlex.join(cmd)}")
-        r = subprocess.run([sys.executable, *cmd[1:]], cwd=ROOT)
+        r = subprocess.run([sys.executable, "-m", "mjx_dlo.train", *cmd[2:]])  # train.py's module: any folder
         if r.returncode != 0:
             raise RuntimeError(f"{shlex.join(cmd)} failed with exit status {r.returncode}")
         out[slot] = folder

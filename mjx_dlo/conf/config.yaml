@@ -6,7 +6,7 @@ defaults:
   - _self_
   - agent: position
   - ddpg: paper
-  - budget: paper        # budget=fast: the same 0.96 M transitions in 240 environments (conf/budget/fast.yaml)
+  - budget: paper        # budget=fast: the same 0.96 M transitions in 240 environments (mjx_dlo/conf/budget/fast.yaml)
   - override hydra/job_logging: none
   - override hydra/hydra_logging: none
 
