@@ -174,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.artifacts",
                                  description="List and verify the agents and goal sets that ship with mjx_dlo.")
     ap.add_argument("--root", default=str(ROOT), help=f"artifact folder (default {ROOT})")
+    ap.add_argument("--curves", metavar="PNG", help="also plot the agents' validation success against transitions "
+                                                    "(seeds as a band) into PNG")
     args = ap.parse_args(argv)
     root = Path(args.root)
     try:
@@ -187,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  agent {slot}: seeds {shipped_seeds(slot, root)}")
     for f in sorted((root / "goals").glob("*.npz")):
         print(f"  goals {f.name}")
+    if args.curves:
+        from mjx_dlo import reproduce
+
+        print(f"learning curves: {reproduce.curves_figure(root, Path(args.curves))}")
     return 0
 
 

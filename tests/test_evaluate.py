@@ -242,10 +242,14 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
 
 
 def test_report_sections_per_engine():
-    """A comparison on MuJoCo's C engine gets its own report section: it does not replace the JAX table."""
+    """A comparison on MuJoCo's C engine, or on the authors' zeta = 0 AC sets, gets its own report section: it does
+    not replace the JAX table on the paper's sets."""
     from types import SimpleNamespace
 
-    run = lambda *backends: SimpleNamespace(args=SimpleNamespace(backend=list(backends)))  # noqa: E731
+    def run(*backends, ac_sets="paper"):
+        return SimpleNamespace(args=SimpleNamespace(backend=list(backends), ac_sets=ac_sets))
+
     assert cli.Run.section_name(run("jax"), "compare") == "compare"
     assert cli.Run.section_name(run("jax", "mujoco"), "compare") == "compare-jax-mujoco"
     assert cli.Run.section_name(run("mujoco"), "orientation") == "orientation"
+    assert cli.Run.section_name(run("jax", ac_sets="flat"), "compare") == "compare-flat"  # the authors' AC sets

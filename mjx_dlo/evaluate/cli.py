@@ -335,9 +335,13 @@ class Run:
 
     def section_name(self, table: str) -> str:
         """The report section a table goes to: one per table and engine set, so that a comparison on MuJoCo's
-        C engine does not replace the JAX one (``compare``, ``compare-jax-mujoco``, ...)."""
+        C engine, or AC3 / AC6 on the authors' zeta = 0 sets, does not replace the JAX one on the paper's sets
+        (``compare``, ``compare-jax-mujoco``, ``compare-flat``, ...)."""
+        if table != "compare":
+            return table
         backends = list(self.args.backend)
-        return table if table != "compare" or backends == ["jax"] else f"{table}-{'-'.join(backends)}"
+        name = table if backends == ["jax"] else f"{table}-{'-'.join(backends)}"
+        return name if self.args.ac_sets == "paper" else f"{name}-flat"
 
     def write_report(self, path: str | Path) -> Path:
         from mjx_dlo.evaluate import report
