@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -208,12 +209,12 @@ def _run_paths(model: SceneModel, starts: sim.SimState, quats: jax.Array, path: 
     """Follow each path (n, L, 3) from its start state (batched, n) with control steps, ``chunk`` at a time;
     returns the final states.
 
-    One compiled control step (:func:`_step_fn`) serves every path length, and the batches are padded to a
+    One compiled control step (:func:`_step_batch`) serves every path length, and the batches are padded to a
     power of two (at least :data:`MIN_BATCH`, at most ``chunk``) by repeating the last path, so that sets of
     different sizes and path lengths reuse a few programs: compiling one takes about 35 s on a 2-core CPU,
     running a control step on 64 paths about 0.2 s.
     """
-    step = _step_fn(model)
+    step = functools.partial(_step_batch, model)
     n = len(path)
     size = batch_size(n, chunk)
     outs = []
@@ -232,8 +233,6 @@ def _run_paths(model: SceneModel, starts: sim.SimState, quats: jax.Array, path: 
 #: Smallest batch a goal-generation program is compiled for (the 8 orientations of the zeta sets).
 MIN_BATCH = 8
 
-_RUNNERS: dict = {}
-
 
 def batch_size(n: int, chunk: int) -> int:
     """The batch the programs run ``n`` items in: the power of two >= n, at least MIN_BATCH, at most chunk."""
@@ -250,27 +249,27 @@ def _take(tree, idx):
     return jax.tree.map(lambda a: a[idx], tree)
 
 
-def _step_fn(model: SceneModel):
-    """jit of one control step of a batch (cached per model): states (n,), targets (n, 3), quats (n, 4) ->
-    states (n,). The settles are packed by :func:`mjx_dlo.sim.move_tcp_batch` (equal to vmap of
-    :func:`mjx_dlo.sim.move_tcp`)."""
-    key = ("step", id(model))
-    if key not in _RUNNERS:
-        _RUNNERS[key] = jax.jit(lambda s, targets, quats: sim.move_tcp_batch(model, s, targets, quats))
-    return _RUNNERS[key]
+@jax.jit
+def _step_batch(model: SceneModel, s: sim.SimState, targets: jax.Array, quats: jax.Array) -> sim.SimState:
+    """One control step of a batch: states (n,), targets (n, 3), quats (n, 4) -> states (n,). The settles are
+    packed by :func:`mjx_dlo.sim.move_tcp_batch` (equal to vmap of :func:`mjx_dlo.sim.move_tcp`). The model is
+    an argument, so the program is compiled once per scene structure and batch size."""
+    return sim.move_tcp_batch(model, s, targets, quats)
+
+
+@jax.jit
+def _start_batch(model: SceneModel, z: jax.Array) -> sim.SimState:
+    return jax.vmap(lambda zi: start_state(model, zi))(z)
 
 
 def start_states(model: SceneModel, zetas: np.ndarray) -> sim.SimState:
     """:func:`start_state` for several orientations (n, 2) at once (batched SimState); (n, 3) gripper angles
     (a z angle too) are taken as well, by the same compiled program (zetas get a zero z angle). The batch is
     padded to :func:`start_batch`, so that one program serves one orientation as well as eight."""
-    key = ("starts", id(model))
-    if key not in _RUNNERS:
-        _RUNNERS[key] = jax.jit(jax.vmap(lambda z: start_state(model, z)))
     z = np.asarray(zetas, np.float64).reshape(-1, np.shape(zetas)[-1])
     n = len(z)
     z = np.pad(z, ((0, start_batch(n) - n), (0, 3 - z.shape[1])))
-    return _take(_RUNNERS[key](jnp.asarray(z)), np.arange(n))
+    return _take(_start_batch(model, jnp.asarray(z)), np.arange(n))
 
 
 def generate(

@@ -477,8 +477,8 @@ def test_move_tcp_batch_over_two_devices(two_host_devices):
 
 
 def test_eager_calls_compile_once(model):
-    """sim.move_tcp and sim.settle called eagerly in a Python loop, as a notebook would, compile on the first call
-    and reuse that program (the model is an argument of the jitted function): no new programs, no growth in the
+    """sim.move_tcp and sim.settle called eagerly in a Python loop (50 calls), as a notebook would, compile on the
+    first call and reuse that program (the model is an argument of the jitted function): no new programs, no growth in the
     process's memory mappings (XLA maps each compiled program's kernels separately), and the same result as a
     jitted closure over the model."""
 
@@ -490,9 +490,10 @@ def test_eager_calls_compile_once(model):
     s = sim.move_tcp(model, sim.init(model), jnp.array([0.52, 0.05, 0.48]), quat)
     sim.settle(model, s).x.block_until_ready()
     programs, mapped = (sim.move_tcp._cache_size(), sim.settle._cache_size()), maps()
-    for k in range(3):
-        s = sim.move_tcp(model, s, jnp.array([0.52, 0.05 - 0.01 * k, 0.47]), quat)
-        sim.settle(model, s).x.block_until_ready()
+    for k in range(50):
+        s = sim.move_tcp(model, s, jnp.array([0.52, 0.05 - 0.002 * k, 0.47]), quat)
+        if k % 10 == 0:
+            sim.settle(model, s).x.block_until_ready()
     assert (sim.move_tcp._cache_size(), sim.settle._cache_size()) == programs
     assert maps() - mapped < 100, maps() - mapped
     ref = jax.jit(lambda s, p, q: sim.move_tcp(model, s, p, q))(s, jnp.array([0.53, 0.0, 0.46]), quat)
