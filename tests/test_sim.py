@@ -478,9 +478,9 @@ def test_move_tcp_batch_over_two_devices(two_host_devices):
 
 def test_eager_calls_compile_once(model):
     """sim.move_tcp and sim.settle called eagerly in a Python loop (50 calls), as a notebook would, compile on the
-    first call and reuse that program (the model is an argument of the jitted function): no new programs, no growth in the
-    process's memory mappings (XLA maps each compiled program's kernels separately), and the same result as a
-    jitted closure over the model."""
+    first call and reuse that program (the model is an argument of the jitted function): no new programs, no
+    growth in the process's memory mappings (XLA maps each compiled program's kernels separately), and the same
+    result as a jitted closure over the model."""
 
     def maps() -> int:
         with open("/proc/self/maps") as f:
