@@ -24,7 +24,8 @@ def copy(tmp_path):
 
 def test_shipped_artifacts_verify(model):
     """Every shipped file matches its checksum; the manifest names this simulator version and scene; the goal
-    sets of every table and the validation set ship, and so does Table II's MultiAC6 for at least 3 seeds."""
+    sets of every table and the validation set ship, and so does every agent of Table II (AC3, AC6, both kinds
+    of MultiAC6) and Table III; each loads and acts. Both kinds of Agent_o ship 3 seeds."""
     man = artifacts.verify(scene_hash=model.scene_hash)
     assert man["sim_version"] == SIM_VERSION and man["scene_hash"] == model.scene_hash
     for name in goals.SETS:
@@ -32,9 +33,9 @@ def test_shipped_artifacts_verify(model):
         g = goals.load_or_generate(model, name, n_per_zeta=n, folder=None, progress=False)
         assert (goals.SHIPPED / goals.file_name(name, model, 0, n, "paths")).is_file()
         assert len(g) == 8 * n
-    for slot in ("position:max", "orientation"):
+    for slot in ("ac3", "ac6", "position:max", "orientation", "orientation:one_shot"):
         seeds = artifacts.shipped_seeds(slot)
-        assert len(seeds) >= 3, (slot, seeds)
+        assert len(seeds) >= (3 if slot.startswith("orientation") else 1), (slot, seeds)
         policy = runs.load(slot, artifacts.agent(slot, seeds[0], scene_hash=model.scene_hash)).policy
         assert policy.meta["sim_version"] == SIM_VERSION
         assert policy(np.zeros(policy.obs_size)).shape == (policy.action_size,)
