@@ -44,7 +44,8 @@ def section(name: str, body: str, command: str, runs: list[str], figures: dict[s
     lines = [f"<!-- eval:{name} -->", "", f"Command: `{command}`  ",
              f"Run: {datetime.datetime.now():%Y-%m-%d %H:%M}, {machine()}; simulator version {SIM_VERSION}.", ""]
     if runs:
-        lines += ["Runs evaluated:", *[f"- {r}" for r in runs], ""]
+        cwd = f"{Path.cwd()}/"
+        lines += ["Runs evaluated:", *[f"- {r}".replace(cwd, "") for r in runs], ""]  # paths as a reader's checkout
     lines.append(body.rstrip())
     for caption, path in figures.items():
         if path is None or not Path(path).is_file():
