@@ -12,9 +12,10 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mjx_dlo import goals
     from mjx_dlo.evaluate import cli
 
-    cli.enable_compile_cache()
+    goals.enable_compile_cache()
     return cli.main(argv)
 
 

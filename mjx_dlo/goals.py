@@ -152,6 +152,13 @@ def cache_dir() -> Path:
     return Path(os.environ.get("MJX_DLO_CACHE", Path.home() / ".cache" / "mjx_dlo"))
 
 
+def enable_compile_cache() -> None:
+    """JAX's persistent compilation cache for the CLIs: ``$JAX_COMPILATION_CACHE_DIR``, default
+    ``cache_dir() / "jax"``."""
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        jax.config.update("jax_compilation_cache_dir", str(cache_dir() / "jax"))
+
+
 #: The goal sets that ship with the package (the paper's test sets and a validation set, on the default scene),
 #: named as :func:`file_name` names a cached set; :func:`load_or_generate` looks here before the cache.
 SHIPPED = Path(__file__).parent / "pretrained" / "goals"

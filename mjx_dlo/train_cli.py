@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
-import os
 import sys
 import typing
 from pathlib import Path
@@ -136,21 +135,12 @@ class Logs:
             self._f.close()
 
 
-def enable_compile_cache() -> None:
-    """JAX's persistent compilation cache ($JAX_COMPILATION_CACHE_DIR, default $MJX_DLO_CACHE/jax)."""
-    import jax
-
-    from mjx_dlo import goals
-
-    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        jax.config.update("jax_compilation_cache_dir", str(goals.cache_dir() / "jax"))
-
-
 def run(cfg: RunConfig) -> dict:
+    from mjx_dlo import goals
     from mjx_dlo import train as train_lib
     from mjx_dlo.ddpg import checkpoint as ckpt
 
-    enable_compile_cache()
+    goals.enable_compile_cache()
     folder = run_folder(cfg)
     if not cfg.resume and ckpt.checkpoints(folder / "checkpoints"):
         raise ckpt.CheckpointError(f"{folder} already holds a run: pass resume=true to continue it, or another out")

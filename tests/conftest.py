@@ -1,4 +1,4 @@
-"""Shared fixtures: the default scene is compiled once per pytest run (session-scoped fixtures).
+"""Shared fixtures: the default scene is compiled once per pytest run and shared by every test module.
 
 The tests compile with LLVM's optimisations off (``--xla_backend_optimization_level=0``, unless ``XLA_FLAGS``
 already sets a level). Most of the suite's time is XLA compiling control steps, and about half of that is

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
 import shlex
 import sys
 from pathlib import Path
@@ -114,16 +113,6 @@ def check_args(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--deltas must be positive (cm)")
     if args.train_missing and not args.outputs:
         ap.error("--train-missing trains into --outputs: pass --outputs DIR too")
-
-
-def enable_compile_cache() -> None:
-    """JAX's persistent compilation cache ($JAX_COMPILATION_CACHE_DIR, default $MJX_DLO_CACHE/jax), as train.py."""
-    import jax
-
-    from mjx_dlo import goals
-
-    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        jax.config.update("jax_compilation_cache_dir", str(goals.cache_dir() / "jax"))
 
 
 class Run:
