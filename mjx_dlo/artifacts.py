@@ -146,20 +146,13 @@ def agent(slot: str, seed: int, root: Path = ROOT, *, scene_hash: str | None = N
 
 
 def export_agent(run: Path, slot: str, seed: int, root: Path = ROOT, curve: Path | None = None) -> Path:
-    """Copy the final actor of run folder ``run`` (policy.msgpack and meta.json of its newest checkpoint, the
-    run's config.yaml and metrics.csv, and the validation ``curve``) into ``root/agents/<slot>/s<seed>``."""
+    """Export the final actor of run folder ``run`` (its newest checkpoint's policy as policy.msgpack and
+    meta.json, the run's config.yaml and metrics.csv, and the validation ``curve``) into
+    ``root/agents/<slot>/s<seed>``; the training state does not ship."""
     from mjx_dlo.ddpg import checkpoint as ckpt
 
-    ck = ckpt.resolve(run)
-    meta = ckpt.read_meta(ck)
-    meta["files"] = {ckpt.POLICY: meta["files"][ckpt.POLICY]}  # the training state does not ship
-    meta["sim_version"] = SIM_VERSION
     dest = agent_path(slot, seed, root)
-    tmp = dest.with_name(f".tmp-{dest.name}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    shutil.copy2(ck / ckpt.POLICY, tmp / ckpt.POLICY)
-    (tmp / ckpt.META).write_text(json.dumps(meta, indent=1))
+    tmp = ckpt.export_policy(run, dest.with_name(f".tmp-{dest.name}"), sim_version=SIM_VERSION)
     for name in AGENT_EXTRAS[:2]:
         if (Path(run) / name).is_file():
             shutil.copy2(Path(run) / name, tmp / name)

@@ -183,7 +183,7 @@ def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 
 
     path = job.folder / "curve.csv"
     found = ckpt.checkpoints(job.folder / "checkpoints")
-    if path.is_file() and found and path.stat().st_mtime >= (found[-1] / ckpt.META).stat().st_mtime:
+    if path.is_file() and found and path.stat().st_mtime >= ckpt.saved_at(found[-1]):
         return path
     one_shot = job.slot == "orientation:one_shot"
     gs = goals_lib.load_or_generate(model, "val", n_per_zeta=n_per_zeta_val, folder=goal_folder, progress=False)

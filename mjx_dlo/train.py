@@ -425,9 +425,7 @@ def train(
             return None
         meta = {**meta_base, "steps": int(st.steps), "episodes": int(st.steps) // length,
                 "updates": int(st.learner.updates)}
-        p = ckpt.save(folder, int(st.steps), st, st.learner.actor, meta)
-        ckpt.prune(folder, cfg.keep_checkpoints)
-        return p
+        return ckpt.save(folder, int(st.steps), st, st.learner.actor, meta, keep=cfg.keep_checkpoints)
 
     last_ckpt, interrupted, timed_out = None, False, False
     steps = int(state.steps)

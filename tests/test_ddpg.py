@@ -189,7 +189,7 @@ def test_resume_equals_uninterrupted_run(tmp_path):
 
     part, summary = T.train(cfg, env, out=tmp_path, progress_fn=interrupt, log=quiet)
     assert summary["interrupted"] and int(part.steps) == 50
-    assert [p.name for p in ckpt.checkpoints(tmp_path / "checkpoints")][-1] == "step-0000000050"
+    assert [p.name for p in ckpt.checkpoints(tmp_path / "checkpoints")][-1] == "50"
     resumed, summary = T.train(cfg, env, out=tmp_path, resume=True, log=quiet)
     assert not summary["interrupted"] and int(resumed.steps) == 80
     assert leaves_equal(resumed, whole)
@@ -208,7 +208,7 @@ def test_time_budget_checkpoints_and_resume_goes_on(tmp_path):
     whole, _ = T.train(cfg, env, log=quiet)
     part, summary = T.train(dataclasses.replace(cfg, minutes=1e-9), env, out=tmp_path, log=quiet)
     assert summary["timed_out"] and not summary["interrupted"] and 0 < int(part.steps) < int(whole.steps)
-    assert ckpt.checkpoints(tmp_path / "checkpoints")[-1].name == f"step-{int(part.steps):010d}"
+    assert ckpt.checkpoints(tmp_path / "checkpoints")[-1].name == str(int(part.steps))
     resumed, summary = T.train(cfg, env, out=tmp_path, resume=True, log=quiet)
     assert not summary["timed_out"] and int(resumed.steps) == int(whole.steps)
     assert leaves_equal(resumed, whole)
@@ -234,23 +234,44 @@ def test_checkpoint_errors_and_policy(tmp_path):
         T.train(cfg, PointMass(observation_size=5), out=tmp_path, resume=True, log=quiet)
     with pytest.raises(ckpt.CheckpointError, match="batch_size: 64 -> 32"):
         T.train(T.TrainConfig(**{**PM, "episodes": 2, "batch_size": 32}), env, out=tmp_path, resume=True, log=quiet)
-    # corrupt files
-    meta = json.loads((path / "meta.json").read_text())
-    data = bytearray((path / "state.msgpack").read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    (path / "state.msgpack").write_bytes(bytes(data))
-    with pytest.raises(ckpt.CheckpointError, match="corrupt: state.msgpack does not match its SHA-256"):
+    # a target of other dtypes, a tampered digest, corrupt array files
+    leaves, treedef = jax.tree.flatten(state)
+    i = next(i for i, x in enumerate(leaves) if x.dtype == jnp.float32)
+    wrong = treedef.unflatten([x.astype(jnp.float16) if j == i else x for j, x in enumerate(leaves)])
+    with pytest.raises(ckpt.CheckpointError, match="does not match this training setup: .*float32, expected .*float16"):
+        ckpt.restore(path, wrong)
+    meta_file = path / "meta" / "metadata"  # orbax's JSON item
+    meta = json.loads(meta_file.read_text())
+    meta_file.write_text(json.dumps({**meta, "digest": {**meta["digest"], "state": "0" * 64}}))
+    with pytest.raises(ckpt.CheckpointError, match="corrupt: its state does not match the SHA-256 digest"):
         T.train(cfg, env, out=tmp_path, resume=True, log=quiet)
-    (path / "meta.json").write_text(json.dumps({**meta, "version": 99}))
+    meta_file.write_text(json.dumps(meta))
+    for f in (path / "state").rglob("*"):
+        if f.is_file() and f.parent.name == "d":
+            f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2])
+    with pytest.raises(ckpt.CheckpointError, match="corrupt: cannot read its state"):
+        T.train(cfg, env, out=tmp_path, resume=True, log=quiet)
+    assert np.allclose(ddpg.load_policy(path)(obs), act(obs))  # the policy item is intact
+    # an exported policy: the same actor from one msgpack file; it loads but does not resume
+    exported = ckpt.export_policy(path, tmp_path / "export")
+    np.testing.assert_array_equal(ddpg.load_policy(exported)(obs), act(obs))
+    with pytest.raises(ckpt.CheckpointError, match="cannot resume"):
+        ckpt.restore(exported, state)
+    data = bytearray((exported / "policy.msgpack").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (exported / "policy.msgpack").write_bytes(bytes(data))
+    with pytest.raises(ckpt.CheckpointError, match="corrupt: policy.msgpack does not match its SHA-256"):
+        ddpg.load_policy(exported)
+    # the meta: another format version, not JSON, network sizes of another shape
+    meta_file.write_text(json.dumps({**meta, "version": 99}))
     with pytest.raises(ckpt.CheckpointError, match="format version 99"):
         ddpg.load_policy(path)
-    (path / "meta.json").write_text("{not json")
-    with pytest.raises(ckpt.CheckpointError, match="corrupt: cannot read meta.json"):
+    meta_file.write_text("{not json")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt: cannot read its meta"):
         ddpg.load_policy(path)
     with pytest.raises(ckpt.CheckpointError, match="no checkpoint"):
         ddpg.load_policy(tmp_path / "nowhere")
-    # a well-formed file of the wrong shapes
-    (path / "meta.json").write_text(json.dumps({**meta, "networks": {"hidden": [32, 32]}}))
+    meta_file.write_text(json.dumps({**meta, "networks": {"hidden": [32, 32]}}))
     with pytest.raises(ckpt.CheckpointError, match="shape"):
         ddpg.load_policy(path)
 

@@ -92,7 +92,7 @@ def _fake_run(root: Path, mode: str, name: str, reward: str = "max") -> Path:
     """A run folder with a checkpoint's meta.json only (enough for finding runs)."""
     folder = root / mode / name / "checkpoints" / "step-0000000001"
     folder.mkdir(parents=True)
-    meta = {"format": ckpt.FORMAT, "version": ckpt.VERSION, "env": {"mode": mode}, "config": {"reward": reward}}
+    meta = {"format": ckpt.FORMAT, "version": ckpt.EXPORT_VERSION, "env": {"mode": mode}, "config": {"reward": reward}}
     (folder / ckpt.META).write_text(json.dumps(meta))
     return root / mode / name
 
@@ -213,10 +213,7 @@ def test_bad_input_gives_clear_errors(workspace, tmp_path, capsys):
     # a corrupt checkpoint
     run = tmp_path / "broken"
     src = ckpt.resolve(workspace / "outputs" / "position" / "20260101-000000-s0")
-    dst = run / "checkpoints" / src.name
-    dst.mkdir(parents=True)
-    for f in src.iterdir():
-        (dst / f.name).write_bytes(f.read_bytes())
+    dst = ckpt.export_policy(src, run / "checkpoints" / "step-1")  # the layout of the format before orbax
     (dst / ckpt.POLICY).write_bytes(b"not msgpack")
     assert cli.main(["--compare", "multiac6*", "--runs", f"position={run}"]) == 2
     err = capsys.readouterr().err

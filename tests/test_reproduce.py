@@ -61,9 +61,9 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch):
     assert reproduce.main([*argv, "--max-jobs", "1"]) == 3
     first = ckpt.checkpoints(out / "orientation" / "s0" / "checkpoints")
     assert len(first) == 2 and not (out / "position-max" / "s0" / "checkpoints").exists()
-    stamp = (first[-1] / ckpt.META).stat().st_mtime
+    stamp = ckpt.saved_at(first[-1])
     assert reproduce.main(argv) == 0
-    assert (first[-1] / ckpt.META).stat().st_mtime == stamp  # not trained again
+    assert ckpt.saved_at(first[-1]) == stamp  # not trained again
     man = artifacts.verify(root)
     assert any(k.startswith("agents/position-max/s0/") for k in man["files"])
     curve = read_csv(artifacts.agent_path("position:max", 0, root) / "curve.csv")

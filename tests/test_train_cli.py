@@ -58,7 +58,7 @@ def test_position_agent_tiny_run(tmp_path, cli_env):
     r = run_cli(args, cli_env)
     rows = read_csv(out / "metrics.csv")
     assert [int(x["step"]) for x in rows] == [3] and float(rows[0]["updates"]) == 2, rows
-    assert "checkpoints/step-0000000003" in r.stdout
+    assert "checkpoints/3" in r.stdout
     act = ddpg.load_policy(out)
     assert act.mode == "position" and np.asarray(act(np.zeros(30, np.float32))).shape == (3,)
     # a second run into the same folder without resume is refused with a clear message

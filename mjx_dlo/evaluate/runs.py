@@ -113,7 +113,7 @@ def find_run(root: str | Path, slot: str) -> Path | None:
         except ckpt.CheckpointError:
             continue  # a corrupt run is never picked silently; pass it with --runs to see why
         if run_matches(meta, slot):
-            found.append(((cks[-1] / ckpt.META).stat().st_mtime, run))
+            found.append((ckpt.saved_at(cks[-1]), run))
     return max(found)[1] if found else None
 
 
