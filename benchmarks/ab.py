@@ -13,7 +13,7 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab --batch 1024 --timesteps 2.0 --rounds 9
     python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
 
-With several ``--settle`` option sets (``benchmarks.branches.settles``), each runs its own JAX walk, one after
+With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
 the other within each round, and gets its own ratio.
 """
 
@@ -26,8 +26,7 @@ import time
 
 import numpy as np
 
-from benchmarks.branches import SETTLES
-from benchmarks.sim import DOWN, commands, env_mesh, host_devices_flag, xla_flags_with_host_devices
+from benchmarks.common import DOWN, SETTLES, commands, env_mesh, host_devices_flag, xla_flags_with_host_devices
 
 #: Control steps per engine and round (a few seconds each on 2 cores).
 STEPS_PER_ROUND = 3
@@ -54,7 +53,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
     JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices, once per named
     option set in ``settle``) for ``rounds`` rounds of ``steps`` control steps each, every engine continuing its
-    own random walk (``benchmarks.sim.commands``) from round to round.
+    own random walk (``benchmarks.common.commands``) from round to round.
 
     Returns a dict: per round, the control steps/s of every engine, the ratio of each JAX option set (over the
     fastest MuJoCo C timestep of that round), its mean Newton iterations and the steal share; and per option
@@ -63,7 +62,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     import jax
     import jax.numpy as jnp
 
-    from benchmarks.branches import settles
+    from benchmarks.common import settles
     from mjx_dlo import sim
 
     if len(jax.devices()) < devices:
@@ -154,7 +153,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=STEPS_PER_ROUND, help="control steps per engine and round")
     ap.add_argument("--mujoco-envs", type=int, default=16)
     ap.add_argument("--settle", nargs="+", default=["default"], choices=SETTLES,
-                    help="named option sets of the JAX engine (benchmarks.branches.settles), each with its ratio")
+                    help="named option sets of the JAX engine (benchmarks.common.settles), each with its ratio")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
     if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1:

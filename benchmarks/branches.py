@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from benchmarks.sim import DOWN, commands
+from benchmarks.common import DOWN, SETTLES, commands, settles
 
 BINS = ((0, 6), (7, 12), (13, 100))
 
@@ -101,24 +101,6 @@ def compare(iterations: np.ndarray, dist: np.ndarray) -> dict:
     return out
 
 
-#: The names of :func:`settles` (listed here so that argument parsers need not import JAX).
-SETTLES = ("default", "converged", "substep-1.25cm")
-
-
-def settles() -> dict[str, dict]:
-    """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults; ``converged``,
-    :data:`sim.CONVERGED_PATH` (every intermediate equilibrium converged, the reference path);
-    ``substep-1.25cm``, one Newton iteration per intermediate sub-step of 1.25 cm with its two steps at the
-    same pose, the default path without chord steps along it. So ``default`` against ``substep-1.25cm`` is
-    what the chord path saves, and ``substep-1.25cm`` against ``converged`` what one iteration per
-    intermediate sub-step saves. Options only: all three take the same Newton step and line search
-    (``flex.newton_move``)."""
-    from mjx_dlo import sim
-
-    return {"default": {}, "converged": dict(sim.CONVERGED_PATH),
-            "substep-1.25cm": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
-
-
 def parse_options(items: list[str]) -> dict:
     """``KEY=VALUE`` strings -> keyword options of ``sim.move_tcp_batch``, each parsed as the type of its
     default (``true`` / ``false`` / ``1`` / ``0`` for the booleans)."""
@@ -179,7 +161,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--envs", type=int, default=128, help="JAX environments (control steps per walk step)")
     ap.add_argument("--steps", type=int, default=6, help="control steps of the random walk")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the random walk (benchmarks.sim.commands)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random walk (benchmarks.common.commands)")
     ap.add_argument("--settle", nargs="+", default=["default", "converged"], choices=SETTLES,
                     help="named sim.move_tcp_batch options to rerun each control step with")
     ap.add_argument("--options", nargs="*", default=[], metavar="KEY=VALUE",

@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--reset", type=int, default=8, help="start the bars over from rest every this many steps")
     ap.add_argument("--watchdog", type=float, default=120.0, help="seconds one control step may take")
     args = ap.parse_args()
-    from benchmarks.sim import xla_flags_with_host_devices
+    from benchmarks.common import xla_flags_with_host_devices
 
     os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
     import warnings
@@ -38,7 +38,7 @@ def main() -> None:
     import jax
     import jax.numpy as jnp
 
-    from benchmarks.sim import DOWN, commands, env_mesh
+    from benchmarks.common import DOWN, commands, env_mesh
     from mjx_dlo import sim
 
     model = sim.load()

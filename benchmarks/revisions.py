@@ -8,7 +8,7 @@
 
 Each measurement is a fresh process that imports ``mjx_dlo`` from one tree (the revision is checked out with
 ``git worktree`` into a temporary folder, removed at the end) and runs the same random TCP commands
-(:func:`benchmarks.sim.commands`) through ``sim.move_tcp_batch``, timed after the first (compiling) call.
+(:func:`benchmarks.common.commands`) through ``sim.move_tcp_batch``, timed after the first (compiling) call.
 The trees alternate round by round, so a shared machine's drifting load hits both; compare the ratio.
 ``--kernels`` times the Newton iteration's parts instead, with the working tree's
 :func:`benchmarks.sim.profile` run on each tree's ``mjx_dlo`` (``jit(vmap(...))`` over ``--batch`` bent bars at
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.sim import DOWN, commands
+from benchmarks.common import DOWN, commands
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,7 +66,12 @@ print(json.dumps({"ctrl_steps_per_s": steps / wall, "iterations_per_ctrl": iters
 # the timed parts and their inputs for both trees.
 KERNELS = r"""
 import importlib.util, json, sys
+from pathlib import Path
 sys.path.insert(0, sys.argv[1])
+# the working tree's shared helper, whatever the other tree holds under benchmarks/
+common = importlib.util.spec_from_file_location("benchmarks.common", Path(sys.argv[3]).with_name("common.py"))
+sys.modules["benchmarks.common"] = importlib.util.module_from_spec(common)
+common.loader.exec_module(sys.modules["benchmarks.common"])
 spec = importlib.util.spec_from_file_location("profile_source", sys.argv[3])
 source = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(source)

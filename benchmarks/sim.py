@@ -32,58 +32,18 @@ import time
 
 import numpy as np
 
-POSE_LOW = np.array([0.404, -0.325, 0.221])
-POSE_HIGH = np.array([0.604, 0.325, 0.521])
-HOME_TCP = np.array([0.5545, 0.0, 0.5211])
-DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz of R_x(pi): TCP pointing down
-
-
-def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
-    """(n_steps, n_env, 3) TCP targets: a random walk of steps up to 4.5 cm per axis inside the pose box."""
-    rng = np.random.default_rng(seed)
-    pos = np.broadcast_to(HOME_TCP, (n_env, 3)).copy()
-    out = []
-    for _ in range(n_steps):
-        pos = np.clip(pos + rng.uniform(-0.045, 0.045, pos.shape), POSE_LOW, POSE_HIGH)
-        out.append(pos.copy())
-    return np.stack(out)
-
-
-def host_devices_flag(devices: int) -> str:
-    """The ``XLA_FLAGS`` entry that gives JAX ``devices`` host (CPU) devices; set before JAX starts."""
-    return f"--xla_force_host_platform_device_count={devices}"
-
-
-def xla_flags_with_host_devices(devices: int) -> str:
-    """This process's ``XLA_FLAGS`` with :func:`host_devices_flag` added: the value to set before JAX starts
-    (here or in a worker), keeping the user's own flags."""
-    return f"{os.environ.get('XLA_FLAGS', '')} {host_devices_flag(devices)}".strip()
-
-
-def env_mesh(devices: int):
-    """(mesh, put): a 1-D mesh over the first ``devices`` devices (None for one) and a function that places an
-    array (or a pytree of them) with its leading (environment) axis split over it."""
-    import jax
-    import jax.numpy as jnp
-
-    if devices <= 1:
-        return None, lambda a: jax.tree.map(jnp.asarray, a)
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(np.array(jax.devices()[:devices]), ("env",))
-    shard = NamedSharding(mesh, PartitionSpec("env"))
-    return mesh, lambda a: jax.device_put(jax.tree.map(jnp.asarray, a), shard)
+from benchmarks.common import DOWN, commands, env_mesh, xla_flags_with_host_devices
 
 
 def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: int = -1, settle: str = "default"
               ) -> dict:
     """One JAX row of the table: ``steps`` timed control steps of ``batch`` environments (``chunk`` 0: plain
     ``vmap``; else ``move_tcp_batch`` over ``devices`` host devices) with the named option set ``settle``
-    (``benchmarks.branches.settles``) and, when ``chord`` >= 0, that ``chord``."""
+    (``benchmarks.common.settles``) and, when ``chord`` >= 0, that ``chord``."""
     import jax
     import jax.numpy as jnp
 
-    from benchmarks.branches import settles
+    from benchmarks.common import settles
     from mjx_dlo import sim
 
     opts = settles()[settle] | ({} if chord < 0 else {"chord": chord})

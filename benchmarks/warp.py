@@ -6,7 +6,7 @@ written kinematically before and after every step), then settling until the fast
 than ``settle_tol`` (1e-4 m/s). Warp runs the sub-steps and the settle loop for all worlds at once; a batch
 keeps stepping until its last world has settled, and a world that settled before the last one is put back to
 its state at its own settling step (what MuJoCo C returns). Every engine gets the
-same random TCP commands (``benchmarks.sim.commands``, gripper down); one untimed warm-up control step comes
+same random TCP commands (``benchmarks.common.commands``, gripper down); one untimed warm-up control step comes
 first. Warp steps a copy of the backend's model with the CG solver, since its discrete integrator refuses
 Newton for a flex attached to the arm; MuJoCo C keeps Newton. Also reported: Warp's settled feature points
 against MuJoCo C's (and the JAX engine's), per world the largest coordinate difference, median and max over worlds
@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from benchmarks.sim import DOWN, commands
+from benchmarks.common import DOWN, commands
 
 INSTALL_HINT = 'MJX-Warp is not installed: pip install -e ".[warp]"  (mujoco-warp, warp-lang)'
 BRANCH_MM = 10.0  # worlds whose feature points are more than 1 cm apart buckled to the other side
@@ -317,7 +317,7 @@ def main() -> None:
             if r["worlds"] == n:
                 r["ratio"] = r["ctrl_steps_per_s"] / c_row["ctrl_steps_per_s"]
 
-    print(f"\nTimestep {args.timestep:g} s, settle_tol {backend.settle_tol:g} m/s, commands: benchmarks.sim.commands, "
+    print(f"\nTimestep {args.timestep:g} s, settle_tol {backend.settle_tol:g} m/s, commands: benchmarks.common.commands, "
           f"{args.steps} timed control steps; all on the cores in this process's affinity.")
     print("Feature points: per world the largest coordinate difference of the 4 settled feature points, median / max "
           "over worlds, mm (worlds more than 1 cm apart, i.e. on the other buckling branch, in brackets). Steps: "

@@ -21,11 +21,14 @@ simulator version (:data:`mjx_dlo.version.SIM_VERSION`), the scene hash and ever
 from __future__ import annotations
 
 import argparse
+import csv
 import hashlib
 import json
 import os
 import shutil
 from pathlib import Path
+
+import numpy as np
 
 from mjx_dlo.version import SIM_VERSION
 
@@ -35,6 +38,8 @@ VERSION = 1
 MANIFEST = "manifest.json"
 #: Files of a shipped agent besides the checkpoint's policy.msgpack and meta.json.
 AGENT_EXTRAS = ("config.yaml", "metrics.csv", "curve.csv")
+#: Every agent the tables use, in the order they train and are shown.
+SLOTS = ("orientation", "orientation:one_shot", "position:max", "ac6", "ac3", "position:mean", "position:sum")
 REBUILD = "python -m mjx_dlo.reproduce"
 
 
@@ -163,6 +168,44 @@ def export_agent(run: Path, slot: str, seed: int, root: Path = ROOT, curve: Path
     return dest
 
 
+def curves_figure(root: Path, path: Path) -> Path | None:
+    """Validation success against transitions, one panel per agent, the seeds' mean as a line and their range
+    as a band, into ``path`` (PNG); None when no agent ships."""
+    from matplotlib.figure import Figure
+
+    slots = [s for s in SLOTS if shipped_seeds(s, root)]
+    if not slots:
+        return None
+    fig = Figure(figsize=(3.2 * len(slots), 3.0), dpi=110)
+    for i, slot in enumerate(slots):
+        ax = fig.add_subplot(1, len(slots), i + 1)
+        runs = []
+        for k in shipped_seeds(slot, root):
+            f = agent_path(slot, k, root) / "curve.csv"
+            if f.is_file():
+                with open(f, newline="") as fh:
+                    rows = list(csv.DictReader(fh))
+                runs.append((np.array([float(r["transitions"]) for r in rows]),
+                             np.array([float(r["success"]) for r in rows])))
+                ax.plot(runs[-1][0] / 1e6, runs[-1][1], color="C0", alpha=0.25, lw=0.8)
+        if runs and all(len(r[0]) == len(runs[0][0]) for r in runs):
+            x = runs[0][0] / 1e6
+            y = np.stack([r[1] for r in runs])
+            ax.fill_between(x, y.min(0), y.max(0), color="C0", alpha=0.2, label=f"{len(runs)} seeds: range")
+            ax.plot(x, y.mean(0), color="C0", label="mean")
+        ax.set_title(slot, fontsize=9)
+        ax.set_xlabel("transitions (M)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.set_ylabel("validation success")
+            ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.artifacts",
                                  description="List and verify the agents and goal sets that ship with mjx_dlo.")
@@ -183,9 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     for f in sorted((root / "goals").glob("*.npz")):
         print(f"  goals {f.name}")
     if args.curves:
-        from mjx_dlo import reproduce
-
-        print(f"learning curves: {reproduce.curves_figure(root, Path(args.curves))}")
+        print(f"learning curves: {curves_figure(root, Path(args.curves))}")
     return 0
 
 

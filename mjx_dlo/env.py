@@ -84,6 +84,22 @@ class Env:
     start_zetas: np.ndarray
     box: str
     pose_box: np.ndarray
+    #: Compiled programs of this environment (eager :meth:`reset` / :meth:`step`, the evaluation's rollouts),
+    #: built on first use and freed with it.
+    programs: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def compiled(self, key, make):
+        """The program ``make()`` built once per ``key`` for this environment."""
+        if key not in self.programs:
+            self.programs[key] = make()
+        return self.programs[key]
+
+    def _eager(self, name: str, fn, *args):
+        """``fn(*args)``: traced as it is inside a caller's jit / vmap, through one jit per method when called
+        eagerly (so a Python loop of ``env.step`` compiles once)."""
+        if any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves(args)):
+            return fn(*args)
+        return self.compiled(("eager", name), lambda: jax.jit(fn))(*args)
 
     @property
     def action_size(self) -> int:
@@ -96,8 +112,10 @@ class Env:
     # ------------------------------------------------------------------ reset
     def reset(self, key: jax.Array) -> EnvState:
         """A new episode: a goal drawn uniformly from the set, the gripper at the episode's start."""
-        idx = jax.random.randint(key, (), 0, len(self.goals))
-        return self.reset_to(idx)
+        return self._eager("reset", self._reset, key)
+
+    def _reset(self, key: jax.Array) -> EnvState:
+        return self.reset_to(jax.random.randint(key, (), 0, len(self.goals)))
 
     def reset_to(self, goal_index: jax.Array, theta: jax.Array | None = None,
                  start: sim.SimState | None = None) -> EnvState:
@@ -136,6 +154,9 @@ class Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step. ``action`` (action_size,) in [-1, 1] (clipped); non-finite actions raise
         when checked with :func:`check_action` and are treated as zero inside jit."""
+        return self._eager("step", self._step, state, action)
+
+    def _step(self, state: EnvState, action: jax.Array) -> EnvState:
         action, info = self._begin(state, action)
         if self.mode == "orientation":
             # one-shot (the authors' code): the angles are the action, in [-1, 1] rad.

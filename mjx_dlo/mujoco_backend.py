@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_dlo import robot, scene, sim
+from mjx_dlo import robot, scene, simstate
 from mjx_dlo.scene import SceneModel
 
 #: Armature given to the arm's joints so that the bar's reaction cannot move the (kinematic) arm, kg m^2.
@@ -112,7 +112,7 @@ class MujocoBackend:
         settle_tol: float = 1e-4,
         max_settle_steps: int = 5000,
         max_substep: float = MAX_SUBSTEP,
-        max_subrot: float = sim.MAX_SUBROT,
+        max_subrot: float = simstate.MAX_SUBROT,
         max_substeps: int = 64,
         iterations: int = 2000,
         tolerance: float = 1e-12,
@@ -138,7 +138,7 @@ class MujocoBackend:
         self._threads = threads or os.cpu_count() or 1
         self._ik = jax.jit(lambda q, p, r: robot.ik(model.arm, q, p, r))
         self._nsub = jax.jit(
-            lambda q0, q1: sim.joint_path_substeps(model, q0, q1, max_substep, max_subrot, max_substeps)
+            lambda q0, q1: simstate.joint_path_substeps(model, q0, q1, max_substep, max_subrot, max_substeps)
         )
 
     # ------------------------------------------------------------------ state
@@ -154,7 +154,7 @@ class MujocoBackend:
         qpos, qvel = to_mujoco(self.model, np.asarray(fm.x0), np.zeros(fm.x0.shape), np.asarray(self.model.home_q))
         return MjState(qpos=qpos, qvel=qvel)
 
-    def from_sim(self, state: sim.SimState) -> MjState:
+    def from_sim(self, state: simstate.SimState) -> MjState:
         """The MuJoCo state equal to a JAX :class:`mjx_dlo.sim.SimState`."""
         qpos, qvel = to_mujoco(self.model, np.asarray(state.x), np.asarray(state.v), np.asarray(state.q))
         return MjState(qpos=qpos, qvel=qvel)
@@ -206,7 +206,7 @@ class MujocoBackend:
 
     def move_tcp(self, state: MjState, pos, quat) -> MjState:
         """Move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz along the joint-space path and settle."""
-        pos, quat = sim.check_command(pos, quat)
+        pos, quat = simstate.check_command(pos, quat)
         d = self._data()
         q0 = state.qpos[self.arm_qpos]
         res, n = self.joint_path(q0, pos, quat)
@@ -232,7 +232,7 @@ class MujocoBackend:
 
     def move_tcp_batch(self, states: list[MjState], pos, quat) -> list[MjState]:
         """:meth:`move_tcp` for many environments at once, on ``threads`` threads. pos (n, 3), quat (n, 4)."""
-        pos, quat = sim.check_command(pos, quat, (len(states),))
+        pos, quat = simstate.check_command(pos, quat, (len(states),))
         with cf.ThreadPoolExecutor(self._threads) as pool:
             return list(pool.map(self.move_tcp, states, pos, quat))
 

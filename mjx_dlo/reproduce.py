@@ -47,7 +47,7 @@ JOBS = {
     "orientation:one_shot": ["agent=orientation", "one_shot=true"],
 }
 #: The order jobs run in: what Table II needs first.
-ORDER = ("orientation", "orientation:one_shot", "position:max", "ac6", "ac3", "position:mean", "position:sum")
+ORDER = artifacts.SLOTS
 #: CPU seconds per 1,000 transitions on the 2-core dev machine (bar agents: the training loop of budget=fast,
 #: 0.96 M transitions in about 23 minutes with the machine otherwise idle; Agent_o: no bar physics).
 SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15}
@@ -212,44 +212,6 @@ def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 
     return path
 
 
-def curves_figure(root: Path, path: Path) -> Path | None:
-    """Validation success against transitions, one panel per agent, the seeds' mean as a line and their range
-    as a band."""
-    from matplotlib.figure import Figure
-
-    slots = [s for s in ORDER if artifacts.shipped_seeds(s, root)]
-    if not slots:
-        return None
-    fig = Figure(figsize=(3.2 * len(slots), 3.0), dpi=110)
-    for i, slot in enumerate(slots):
-        ax = fig.add_subplot(1, len(slots), i + 1)
-        runs = []
-        for k in artifacts.shipped_seeds(slot, root):
-            f = artifacts.agent_path(slot, k, root) / "curve.csv"
-            if f.is_file():
-                with open(f, newline="") as fh:
-                    rows = list(csv.DictReader(fh))
-                runs.append((np.array([float(r["transitions"]) for r in rows]),
-                             np.array([float(r["success"]) for r in rows])))
-                ax.plot(runs[-1][0] / 1e6, runs[-1][1], color="C0", alpha=0.25, lw=0.8)
-        if runs and all(len(r[0]) == len(runs[0][0]) for r in runs):
-            x = runs[0][0] / 1e6
-            y = np.stack([r[1] for r in runs])
-            ax.fill_between(x, y.min(0), y.max(0), color="C0", alpha=0.2, label=f"{len(runs)} seeds: range")
-            ax.plot(x, y.mean(0), color="C0", label="mean")
-        ax.set_title(slot, fontsize=9)
-        ax.set_xlabel("transitions (M)")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-        if i == 0:
-            ax.set_ylabel("validation success")
-            ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, bbox_inches="tight")
-    return path
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.reproduce", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -330,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
               f"exported to {root / 'agents'}: rerun to go on")
         return 3
     print(f"exported {len(todo_all)} agents to {root / 'agents'}; manifest {root / artifacts.MANIFEST}")
-    fig = curves_figure(root, ROOT / "docs" / "figures" / "learning_curves.png" if args.report else
+    fig = artifacts.curves_figure(root, ROOT / "docs" / "figures" / "learning_curves.png" if args.report else
                         out / "learning_curves.png")
     if fig:
         print(f"learning curves: {fig}")

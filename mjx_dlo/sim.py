@@ -29,15 +29,18 @@ from flax import struct
 from jax.sharding import Mesh, PartitionSpec
 
 from mjx_dlo import flex, robot, scene
+from mjx_dlo.mujoco_backend import MujocoBackend
 from mjx_dlo.scene import SceneModel, SceneParams
-from mjx_dlo.transforms import mat_to_quat, rotation_error
+from mjx_dlo.simstate import (  # re-exported: the state and limits both engines share
+    MAX_SUBROT,
+    MAX_SUBSTEP,
+    REASONS,
+    SimState,
+    check_command,
+    joint_path_substeps,
+)
+from mjx_dlo.transforms import mat_to_quat
 
-#: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
-REASONS = (*robot.REASONS, "no equilibrium")
-#: Longest TCP move (m) and turn (rad) between two sub-steps along a commanded path (the JAX engine's
-#: defaults; MuJoCo's C engine follows the path in steps of its own, ``mujoco_backend.MAX_SUBSTEP``).
-MAX_SUBSTEP = 0.01
-MAX_SUBROT = 0.075
 #: Path options of :func:`move_tcp` that converge every intermediate equilibrium
 #: (``sim.move_tcp(..., **sim.CONVERGED_PATH)``): each sub-step solved to 1e-5 m, sub-steps of 1.5 cm, the
 #: gripper's motion carried down the bar in full, and two steps per factorisation at the same pose. The
@@ -52,34 +55,6 @@ MAX_SUBROT = 0.075
 #: reaches").
 CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0, "chord": 1,
                                    "chord_path": False})
-
-
-@struct.dataclass
-class SimState:
-    """State of one simulated scene (float64). Batch it with ``jax.vmap``.
-
-    Attributes:
-      x: (nvert, 3) bar vertex positions, m (layer-major; see :mod:`mjx_dlo.flex`).
-      v: (nvert, 3) vertex velocities, m/s (zero after a quasi-static control step).
-      q: (7,) arm joint angles, rad.
-      tcp_pos: (3,) TCP position, m.  tcp_quat: (4,) TCP orientation, wxyz.
-      rejected: () bool, the last command was not applied (``reason`` says why).
-      reason: () int32 index into :data:`REASONS` (0 when the last command was applied).
-      diverged: () bool, the bar's state became non-finite or left the scene (the state is kept as before).
-      iterations: () int32 Newton iterations the last control step took (all sub-steps).
-      residual: () N, largest net force on a free vertex after the last settle.
-    """
-
-    x: jax.Array
-    v: jax.Array
-    q: jax.Array
-    tcp_pos: jax.Array
-    tcp_quat: jax.Array
-    rejected: jax.Array
-    reason: jax.Array
-    diverged: jax.Array
-    iterations: jax.Array
-    residual: jax.Array
 
 
 def load(params: SceneParams | None = None, **overrides) -> SceneModel:
@@ -119,22 +94,6 @@ def settle(model: SceneModel, state: SimState) -> SimState:
     pos, rot = robot.tcp_pose(model.arm, state.q)
     x, info = flex.solve_static(model.flex, state.x, scene.held_positions(model, pos, rot))
     return state.replace(x=x, v=jnp.zeros_like(x), iterations=info.iterations, residual=info.residual)
-
-
-def joint_path_substeps(
-    model: SceneModel, q0: jax.Array, q1: jax.Array, max_substep: float, max_subrot: float, max_substeps: int
-) -> jax.Array:
-    """Number of sub-steps () int32 for the straight joint-space path q0 -> q1.
-
-    Enough that consecutive TCP poses on the path (sampled at 8 points) are at most ``max_substep`` m and
-    ``max_subrot`` rad apart; between 1 and ``max_substeps``.
-    """
-    s = jnp.linspace(0.0, 1.0, 9)
-    poses = jax.vmap(lambda t: robot.tcp_pose(model.arm, q0 + t * (q1 - q0)))(s)
-    dp = jnp.linalg.norm(jnp.diff(poses[0], axis=0), axis=-1)
-    dr = jax.vmap(lambda a, b: jnp.linalg.norm(rotation_error(a, b)))(poses[1][1:], poses[1][:-1])
-    n = jnp.ceil(jnp.maximum(jnp.sum(dp) / max_substep, jnp.sum(dr) / max_subrot))
-    return jnp.clip(n, 1, max_substeps).astype(jnp.int32)
 
 
 #: The options of :func:`move_tcp`, static arguments of its compiled program (hashed by value).
@@ -487,28 +446,6 @@ def step(model: SceneModel, state: SimState, q_next: jax.Array) -> SimState:
     p, r = robot.tcp_pose(model.arm, q_next)
     x, v = flex.step(model.flex, state.x, state.v, scene.held_positions(model, p, r))
     return state.replace(x=x, v=v, q=q_next, tcp_pos=p, tcp_quat=mat_to_quat(r))
-
-
-def check_command(pos, quat, batch_shape: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a command at the API boundary (outside jit): shapes and finiteness.
-
-    Raises ``ValueError`` naming the problem; returns float64 arrays.
-    """
-    pos, quat = robot.check_pose_input(pos, quat)
-    if pos.shape[:-1] != tuple(batch_shape):
-        raise ValueError(f"expected a command for batch shape {tuple(batch_shape)}, got position {pos.shape}")
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
-        raise ValueError("the commanded pose contains NaN or inf")
-    if np.any(np.linalg.norm(quat, axis=-1) < 1e-9):
-        raise ValueError("the commanded quaternion has zero norm")
-    return pos, quat
-
-
-def MujocoBackend(model: SceneModel, **kwargs):  # noqa: N802 (a class in the public API)
-    """MuJoCo's C engine on the same MJCF: see :class:`mjx_dlo.mujoco_backend.MujocoBackend`."""
-    from mjx_dlo.mujoco_backend import MujocoBackend as _Backend
-
-    return _Backend(model, **kwargs)
 
 
 __all__ = [

@@ -265,3 +265,28 @@ def test_generation_is_deterministic_and_offers_the_papers_procedure(model, goal
     assert np.all((np.asarray(seq.tcp_pos) >= box[0] - 1e-6) & (np.asarray(seq.tcp_pos) <= box[1] + 1e-6))
     with pytest.raises(ValueError, match="procedure"):
         goals.generate(model, "seen_flat", n_per_zeta=1, procedure="teleport")
+
+
+@pytest.mark.parametrize("mode", ["position", "ac6"])
+def test_eager_reset_and_step_compile_once(envs, mode):
+    """env.reset / env.step called eagerly in a Python loop compile on the first call and reuse that program
+    (one per method and environment): no new programs, no growth in the process's memory mappings, and the
+    same states as the jitted methods; under a caller's jit / vmap they trace as before."""
+
+    def maps() -> int:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+
+    env = envs[mode]
+    a = jnp.full((env.action_size,), 0.3)
+    s = env.step(env.reset(jax.random.PRNGKey(0)), a)
+    programs, mapped = len(env.programs), maps()
+    for k in range(20):
+        s = env.step(env.reset(jax.random.PRNGKey(k)) if k % 5 == 0 else s, a * (-1) ** k)
+    assert len(env.programs) == programs == 2
+    assert maps() - mapped < 100, maps() - mapped
+    start = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    np.testing.assert_allclose(env.reset(jax.random.PRNGKey(3)).obs, start.obs, atol=1e-6)
+    np.testing.assert_allclose(env.step(start, a).obs, jax.jit(env.step)(start, a).obs, atol=1e-6)
+    batch = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 2))  # traced: no eager program
+    assert batch.obs.shape == (2, env.observation_size) and len(env.programs) == programs

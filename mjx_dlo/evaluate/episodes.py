@@ -128,29 +128,19 @@ def subsample(n: int, k: int | None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- jitted programs
 
-_PROGRAMS: dict = {}
-
-
-def cached(key, make):
-    """A jitted program per key (the objects in the key are kept alive with it, so ids stay unique)."""
-    if key not in _PROGRAMS:
-        _PROGRAMS[key] = make()
-    return _PROGRAMS[key][0]
-
-
-def _fn_key(fn) -> tuple:
-    """A cache key for a function: a bound method by its object and function (``obj.method`` is a new object
-    at every access), anything else by identity."""
-    return (id(getattr(fn, "__self__", fn)), getattr(fn, "__func__", None))
+def cached(env, key, make):
+    """The program ``make()`` built once per ``key`` for ``env``: kept on the environment (``env.compiled``),
+    so it lives as long as the environment does; rebuilt on every call for an environment without that cache."""
+    return env.compiled(key, make) if hasattr(env, "compiled") else make()
 
 
 def reset_program(env, with_theta: bool):
     """jit(vmap(env.reset_to)) over goal indices (B,) and, ``with_theta``, start angles (B, 3) with their start
     states (a batched SimState, :func:`start_states`)."""
     if with_theta:
-        return cached(("reset", id(env), True), lambda: (jax.jit(jax.vmap(
-            lambda i, th, s: env.reset_to(i, theta=th, start=s))), env))
-    return cached(("reset", id(env), False), lambda: (jax.jit(jax.vmap(env.reset_to)), env))
+        return cached(env, ("reset", True), lambda: jax.jit(jax.vmap(
+            lambda i, th, s: env.reset_to(i, theta=th, start=s))))
+    return cached(env, ("reset", False), lambda: jax.jit(jax.vmap(env.reset_to)))
 
 
 def start_states(env, theta: np.ndarray):
@@ -216,7 +206,8 @@ def rollout_program(env, act, steps: int, chunk: int = 64):
         _, _, tr, _, stopped_at, rej, div = jax.lax.while_loop(cond, body, init)
         return {**tr, "stop": stopped_at, "rejected": rej, "diverged": div}
 
-    return cached(("rollout", id(env), _fn_key(act), int(steps), int(chunk)), lambda: (jax.jit(run), env, act))
+    # keyed by ``act`` itself: a bound method compares equal to the same method of the same object
+    return cached(env, ("rollout", act, int(steps), int(chunk)), lambda: jax.jit(run))
 
 
 def _batches(n: int, batch: int):

@@ -21,7 +21,7 @@ from mjx_dlo.evaluate.episodes import Episodes, _batches, cached, reset_program,
 
 def _helpers(env) -> dict:
     """Jitted, vmapped pieces of the environment's step over a batch (cached per environment)."""
-    return cached(("mujoco", id(env)), lambda: (_make_helpers(env), env))
+    return cached(env, "mujoco", lambda: _make_helpers(env))
 
 
 def _make_helpers(env) -> dict:
