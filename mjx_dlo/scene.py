@@ -187,6 +187,23 @@ class Features:
     offset: jax.Array
 
 
+class CompiledScene:
+    """MuJoCo's compiled model of a scene, compared by the scene's hash: a static field of :class:`SceneModel`
+    equal for two loads of the same scene, so a program jitted with the model as an argument compiles once
+    for both (an ``MjModel`` compares by identity)."""
+
+    __slots__ = ("model", "scene_hash")
+
+    def __init__(self, model: mujoco.MjModel, scene_hash: str):
+        self.model, self.scene_hash = model, scene_hash
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CompiledScene) and other.scene_hash == self.scene_hash
+
+    def __hash__(self) -> int:
+        return hash(self.scene_hash)
+
+
 @struct.dataclass
 class SceneModel:
     """Everything the JAX engine needs about one scene variant (an immutable pytree).
@@ -198,7 +215,8 @@ class SceneModel:
       held_local: (n_per, 3) gripper-held vertices in the TCP frame, m.
       home_q: (7,) the home joint configuration, rad.
       params: the resolved :class:`SceneParams` (static).
-      mj_model: the compiled scene with the bar's top layer on the hand (static; MuJoCo's C engine).
+      mj_model: the compiled scene with the bar's top layer on the hand (MuJoCo's C engine; held in the static
+        field ``compiled``, a :class:`CompiledScene`).
       vert_order: (nvert,) MuJoCo flex vertex index of each JAX vertex (static numpy).
       scene_hash: sha256 of the compiled scene's MJCF (static), for data files made on this scene.
     """
@@ -209,9 +227,13 @@ class SceneModel:
     held_local: jax.Array
     home_q: jax.Array
     params: SceneParams = struct.field(pytree_node=False)
-    mj_model: mujoco.MjModel = struct.field(pytree_node=False)
+    compiled: CompiledScene = struct.field(pytree_node=False)
     vert_order: tuple = struct.field(pytree_node=False)
     scene_hash: str = struct.field(pytree_node=False)
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self.compiled.model
 
 
 def _layer_order(x0: np.ndarray, p: SceneParams) -> np.ndarray:
@@ -372,7 +394,7 @@ def load(
         held_local=jnp.asarray(held_local),
         home_q=jnp.asarray(home),
         params=p,
-        mj_model=m_held,
+        compiled=CompiledScene(m_held, physics_hash(xml)),
         vert_order=tuple(int(i) for i in order),
         scene_hash=physics_hash(xml),
     )

@@ -498,3 +498,7 @@ def test_eager_calls_compile_once(model):
     assert maps() - mapped < 100, maps() - mapped
     ref = jax.jit(lambda s, p, q: sim.move_tcp(model, s, p, q))(s, jnp.array([0.53, 0.0, 0.46]), quat)
     np.testing.assert_allclose(sim.move_tcp(model, s, jnp.array([0.53, 0.0, 0.46]), quat).x, ref.x, atol=1e-12)
+    # the same scene loaded again is the same static model: its calls reuse the program too
+    again = sim.load()
+    np.testing.assert_allclose(sim.move_tcp(again, s, jnp.array([0.53, 0.0, 0.46]), quat).x, ref.x, atol=1e-12)
+    assert sim.move_tcp._cache_size() == programs[0] and again.mj_model is not model.mj_model
