@@ -317,8 +317,9 @@ def main() -> None:
             if r["worlds"] == n:
                 r["ratio"] = r["ctrl_steps_per_s"] / c_row["ctrl_steps_per_s"]
 
-    print(f"\nTimestep {args.timestep:g} s, settle_tol {backend.settle_tol:g} m/s, commands: benchmarks.common.commands, "
-          f"{args.steps} timed control steps; all on the cores in this process's affinity.")
+    print(f"\nTimestep {args.timestep:g} s, settle_tol {backend.settle_tol:g} m/s, "
+          f"commands: benchmarks.common.commands, {args.steps} timed control steps; all on the cores in this "
+          f"process's affinity.")
     print("Feature points: per world the largest coordinate difference of the 4 settled feature points, median / max "
           "over worlds, mm (worlds more than 1 cm apart, i.e. on the other buckling branch, in brackets). Steps: "
           "mj_step / mujoco_warp.step calls per control step (Warp: mean over worlds until each settled / the "
