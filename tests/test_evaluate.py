@@ -250,3 +250,7 @@ def test_report_sections_per_engine():
     assert cli.Run.section_name(run("jax", "mujoco"), "compare") == "compare-jax-mujoco"
     assert cli.Run.section_name(run("mujoco"), "orientation") == "orientation"
     assert cli.Run.section_name(run("jax", ac_sets="flat"), "compare") == "compare-flat"  # the authors' AC sets
+    # the claims judge the paper's protocol: a flat run leaves their section alone (it would call _emit)
+    flat = run("jax", ac_sets="flat")
+    flat.tables, flat.section_name = [SimpleNamespace(name="compare")], lambda t: cli.Run.section_name(flat, t)
+    cli.Run.claims(flat)

@@ -250,9 +250,12 @@ class Run:
         return seed_sets(self.trained, slots)
 
     def claims(self) -> None:
-        """The paper's claims judged on the tables made (:mod:`mjx_dlo.evaluate.claims`)."""
+        """The paper's claims judged on the tables made (:mod:`mjx_dlo.evaluate.claims`); only for the paper's
+        protocol on the JAX engine (a run on other AC sets or engines would replace them with a partial table)."""
         from mjx_dlo.evaluate import claims
 
+        if self.section_name("compare") != "compare":
+            return
         made = {t.name: t for t in self.tables}
         if {"compare", "rewards", "orientation"} & set(made):
             self._emit(claims.claims_table(made), None)
