@@ -85,32 +85,39 @@ def _weightless(model: SceneModel) -> flex.FlexModel:
     return model.flex.replace(gravity=jnp.zeros(3))
 
 
-def _programs(fm: flex.FlexModel):
-    solve = jax.jit(lambda x, held: flex.solve_static(fm, x, held, xtol=1e-11, max_iter=100))
-    # the force the gripper applies to hold the top layer: minus the bar's force on it, N
-    grip = jax.jit(lambda x: jnp.sum(jax.grad(lambda y: flex.energy(fm, y))(x)[fm.held], axis=0))
+# jitted with the bar as an argument: one program per mesh, shared by every measurement on it
+@jax.jit
+def _solve(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
+    return flex.solve_static(fm, x, held, xtol=1e-11, max_iter=100)[0]
 
-    def lowest(x):
-        def e(xf):
-            return flex.energy(fm, x.at[fm.free].set(xf.reshape(-1, 3)))
 
-        return jnp.linalg.eigvalsh(jax.hessian(e)(x[fm.free].reshape(-1)))[0]
+@jax.jit
+def _grip(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
+    """The force (3,) N the gripper applies to hold the top layer: minus the bar's force on it."""
+    return jnp.sum(jax.grad(lambda y: flex.energy(fm, y))(x)[fm.held], axis=0)
 
-    return solve, grip, jax.jit(lowest)
+
+@jax.jit
+def _lowest(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
+    """The smallest eigenvalue of the potential's Hessian over the free vertices, N/m."""
+
+    def e(xf):
+        return flex.energy(fm, x.at[fm.free].set(xf.reshape(-1, 3)))
+
+    return jnp.linalg.eigvalsh(jax.hessian(e)(x[fm.free].reshape(-1)))[0]
 
 
 def stiffness(model: SceneModel, move: float = 1e-3) -> dict[str, float]:
     """Axial and lateral stiffness (N/m) of the weightless bar: central differences of the gripper's force over
     +-``move`` m of the held top layer (no turn)."""
     fm = _weightless(model)
-    solve, grip, _ = _programs(fm)
     held = fm.x0[fm.held]
     out = {}
     for name, axis in (("axial", 2), ("lateral", 0)):
         f = []
         for sign in (1.0, -1.0):
-            x, _ = solve(fm.x0, held.at[:, axis].add(sign * move))
-            f.append(float(grip(x)[axis]))
+            x = _solve(fm, fm.x0, held.at[:, axis].add(sign * move))
+            f.append(float(_grip(fm, x)[axis]))
         out[name] = (f[0] - f[1]) / (2.0 * move)
     return out
 
@@ -121,14 +128,13 @@ def buckling_onset(model: SceneModel, step: float = 1e-3, limit: float = 0.08) -
     Returns ``drop`` (m), ``load`` (N, the gripper's push there) and ``lowest_at_rest`` (the smallest Hessian
     eigenvalue of the bar at rest, N/m). NaN when it is still stable after ``limit`` m."""
     fm = _weightless(model)
-    solve, grip, lowest = _programs(fm)
     held = fm.x0[fm.held]
     x, prev = fm.x0, None
-    rest = float(lowest(fm.x0))
+    rest = float(_lowest(fm, fm.x0))
     for k in range(int(round(limit / step)) + 1):
         drop = k * step
-        x, _ = solve(x, held.at[:, 2].add(-drop))
-        lam, load = float(lowest(x)), -float(grip(x)[2])
+        x = _solve(fm, x, held.at[:, 2].add(-drop))
+        lam, load = float(_lowest(fm, x)), -float(_grip(fm, x)[2])
         if lam <= 0.0 and prev is not None:
             w = prev[1] / (prev[1] - lam)
             return {"drop": prev[0] + w * (drop - prev[0]), "load": prev[2] + w * (load - prev[2]),
