@@ -177,8 +177,11 @@ def test_replay_sampling_covers_the_buffer():
     assert set(np.unique(w[0])) == {0, 1} and set(np.unique(w[1])) == {2, 3}
 
 
-def test_resume_equals_uninterrupted_run(tmp_path):
-    """Train, stop with Ctrl-C (SIGINT) mid-episode, resume: equal to the run done in one go."""
+def test_resume_equals_uninterrupted_run(tmp_path, monkeypatch):
+    """Train, stop with Ctrl-C (SIGINT) mid-episode, resume: equal to the run done in one go. The run folder is
+    given as a relative path, as ``python train.py out=outputs/run resume=true`` gives it."""
+    monkeypatch.chdir(tmp_path)
+    run = Path("run")
     env = PointMass()
     cfg = T.TrainConfig(**{**PM, "episodes": 4, "checkpoint_every": 1})
     whole, _ = T.train(cfg, env, log=quiet)
@@ -187,16 +190,16 @@ def test_resume_equals_uninterrupted_run(tmp_path):
         if step == 50:
             os.kill(os.getpid(), signal.SIGINT)
 
-    part, summary = T.train(cfg, env, out=tmp_path, progress_fn=interrupt, log=quiet)
+    part, summary = T.train(cfg, env, out=run, progress_fn=interrupt, log=quiet)
     assert summary["interrupted"] and int(part.steps) == 50
-    assert [p.name for p in ckpt.checkpoints(tmp_path / "checkpoints")][-1] == "50"
-    resumed, summary = T.train(cfg, env, out=tmp_path, resume=True, log=quiet)
+    assert [p.name for p in ckpt.checkpoints(run / "checkpoints")][-1] == "50"
+    resumed, summary = T.train(cfg, env, out=run, resume=True, log=quiet)
     assert not summary["interrupted"] and int(resumed.steps) == 80
     assert leaves_equal(resumed, whole)
     # a fresh run into a folder with checkpoints is refused; more episodes continue the run
     with pytest.raises(ckpt.CheckpointError, match="resume"):
-        T.train(cfg, env, out=tmp_path, log=quiet)
-    longer, _ = T.train(T.TrainConfig(**{**PM, "episodes": 5}), env, out=tmp_path, resume=True, log=quiet)
+        T.train(cfg, env, out=run, log=quiet)
+    longer, _ = T.train(T.TrainConfig(**{**PM, "episodes": 5}), env, out=run, resume=True, log=quiet)
     assert int(longer.steps) == 100
 
 

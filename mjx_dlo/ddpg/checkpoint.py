@@ -105,8 +105,9 @@ def _step_of(path: Path) -> int:
 
 
 def checkpoints(folder: str | Path) -> list[Path]:
-    """The complete checkpoints in ``folder``, oldest first (orbax steps, and step-<n> folders of version 1)."""
-    folder = Path(folder)
+    """The complete checkpoints in ``folder``, oldest first (orbax steps, and step-<n> folders of version 1), as
+    absolute paths (orbax reads an item's metadata only through an absolute path)."""
+    folder = Path(folder).absolute()
     if not folder.is_dir():
         return []
     found = [p for p in folder.iterdir() if p.is_dir() and (_is_step(p) or (p.name.startswith(LEGACY_PREFIX)
@@ -115,8 +116,9 @@ def checkpoints(folder: str | Path) -> list[Path]:
 
 
 def resolve(path: str | Path) -> Path:
-    """A checkpoint from a checkpoint, an exported policy, a folder of checkpoints, or a run folder."""
-    path = Path(path)
+    """A checkpoint from a checkpoint, an exported policy, a folder of checkpoints, or a run folder (absolute:
+    orbax reads an item's metadata only through an absolute path, and silently finds none through a relative one)."""
+    path = Path(path).absolute()
     if is_export(path) or _is_step(path):
         return path
     for folder in (path, path / "checkpoints"):
