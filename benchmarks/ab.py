@@ -74,8 +74,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
     moves, states, compile_s = {}, {}, {}
     for name in settle:
-        opts = settles()[name]
-        moves[name] = jax.jit(lambda s, p, q, o=opts: sim.move_tcp_batch(model, s, p, q, chunk=chunk, mesh=mesh, **o))
+        m = model.replace(opt=settles()[name])
+        moves[name] = jax.jit(lambda s, p, q, m=m: sim.move_tcp_batch(m, s, p, q, chunk=chunk, mesh=mesh))
         state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
         t0 = time.perf_counter()
         states[name] = jax.block_until_ready(moves[name](state, put(walk[0]), quat))  # compiles; untimed
@@ -118,7 +118,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
                          "ratio_max": float(ratios.max())}
     return {"batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
             "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s, "rounds": out,
-            "settle": {name: settles()[name] for name in settle}, "ratios": summary}
+            "settle": {name: settles()[name].asdict() for name in settle}, "ratios": summary}
 
 
 def table(res: dict) -> str:

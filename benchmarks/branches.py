@@ -42,7 +42,7 @@ from benchmarks.common import DOWN, SETTLES, commands, settles
 BINS = ((0, 6), (7, 12), (13, 100))
 
 
-def run_jax(model, cmd: np.ndarray, **settle) -> tuple[dict, dict, float]:
+def run_jax(model, cmd: np.ndarray) -> tuple[dict, dict, float]:
     """The random walk ``cmd`` (steps, n_env, 3) in JAX: (start states, end states) of every control step,
     stacked (steps * n_env, ...), and the seconds the timed steps took (the first, compiling call excluded)."""
     import jax
@@ -53,7 +53,7 @@ def run_jax(model, cmd: np.ndarray, **settle) -> tuple[dict, dict, float]:
     steps, n_env = cmd.shape[:2]
     quat = jnp.broadcast_to(jnp.asarray(DOWN), (n_env, 4))
     state = jax.vmap(lambda _: sim.init(model))(jnp.arange(n_env))
-    move = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q, **settle))
+    move = jax.jit(lambda s, p, q: sim.move_tcp_batch(model, s, p, q))
     jax.block_until_ready(move(state, jnp.asarray(cmd[0]), quat))  # compile
     starts, ends, wall = [], [], 0.0
     for k in range(steps):
@@ -101,15 +101,12 @@ def compare(iterations: np.ndarray, dist: np.ndarray) -> dict:
     return out
 
 
-def parse_options(items: list[str]) -> dict:
-    """``KEY=VALUE`` strings -> keyword options of ``sim.move_tcp_batch``, each parsed as the type of its
-    default (``true`` / ``false`` / ``1`` / ``0`` for the booleans)."""
-    import inspect
-
+def parse_options(items: list[str]):
+    """``KEY=VALUE`` strings -> the default ``sim.Options`` with those fields replaced, each value parsed as the
+    type of its default (``true`` / ``false`` / ``1`` / ``0`` for the booleans)."""
     from mjx_dlo import sim
 
-    defaults = {k: p.default for k, p in inspect.signature(sim.move_tcp_batch).parameters.items()
-                if p.kind == p.KEYWORD_ONLY and k not in ("mesh", "max_batch")}
+    defaults = sim.Options().asdict()
     bools = {"1": True, "true": True, "0": False, "false": False}
     out = {}
     for item in items:
@@ -126,7 +123,10 @@ def parse_options(items: list[str]) -> dict:
             out[key] = kind(value)
         except ValueError:
             raise SystemExit(f"--options {key}: not a {kind.__name__}: {value!r}") from None
-    return out
+    try:
+        return sim.Options(**out)
+    except ValueError as e:
+        raise SystemExit(f"--options: {e}") from None
 
 
 def distance(feats: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -192,7 +192,8 @@ def main() -> None:
     quat = jnp.broadcast_to(jnp.asarray(DOWN), (len(cmd), 4))
     rows, groups, first = {}, {}, None
     for name, opts in named.items():
-        move = jax.jit(lambda s, p, q, opts=opts: sim.move_tcp_batch(model, s, p, q, **opts))
+        varied = model.replace(opt=opts)
+        move = jax.jit(lambda s, p, q, m=varied: sim.move_tcp_batch(m, s, p, q))
         ends = jax.block_until_ready(move(starts, jnp.asarray(cmd), quat))
         ok = ~np.asarray(ends.rejected)
         feats = np.asarray(feature_points(ends.x))
@@ -200,7 +201,7 @@ def main() -> None:
         d = distance(feats, ref)
         it = np.asarray(ends.iterations)
         groups[name] = compare(it, d)
-        rows[f"JAX {name}"] = {"options": opts, "newton_iterations": float(it.mean()),
+        rows[f"JAX {name}"] = {"options": opts.asdict(), "newton_iterations": float(it.mean()),
                                "rejected": int(np.sum(~ok)),
                                "max_residual_n": float(np.max(np.asarray(ends.residual)[ok])),
                                "other_branch_than_first_setting": summarise(distance(feats, first))["other_branch"],

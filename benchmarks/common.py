@@ -56,8 +56,8 @@ def env_mesh(devices: int):
 SETTLES = ("default", "converged", "substep-1.25cm")
 
 
-def settles() -> dict[str, dict]:
-    """The named option sets of ``sim.move_tcp_batch`` (``--settle``): its defaults; ``converged``,
+def settles() -> dict:
+    """The named control-step options (``sim.Options``, ``--settle``): the defaults; ``converged``,
     :data:`sim.CONVERGED_PATH` (every intermediate equilibrium converged, the reference path);
     ``substep-1.25cm``, one Newton iteration per intermediate sub-step of 1.25 cm with its two steps at the
     same pose, the default path without chord steps along it. So ``default`` against ``substep-1.25cm`` is
@@ -66,5 +66,5 @@ def settles() -> dict[str, dict]:
     (``flex.newton_move``)."""
     from mjx_dlo import sim
 
-    return {"default": {}, "converged": dict(sim.CONVERGED_PATH),
-            "substep-1.25cm": {"max_substep": 0.0125, "chord": 1, "chord_path": False}}
+    return {"default": sim.Options(), "converged": sim.CONVERGED_PATH,
+            "substep-1.25cm": sim.Options(max_substep=0.0125, chord=1, chord_path=False)}

@@ -21,7 +21,6 @@ profile of one Newton iteration (one chunk of bent bars on one core, as each hos
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import platform
@@ -46,18 +45,16 @@ def bench_jax(batch: int, steps: int, devices: int = 1, chunk: int = 0, chord: i
     from benchmarks.common import settles
     from mjx_dlo import sim
 
-    opts = settles()[settle] | ({} if chord < 0 else {"chord": chord})
-
-    model = sim.load()
+    opts = settles()[settle]
+    model = sim.load(opt=opts if chord < 0 else opts.replace(chord=chord))
     cmd = commands(batch, steps + 1)
     mesh, put = env_mesh(devices)
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
     state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
     if chunk:
-        move = lambda s, p, q: sim.move_tcp_batch(  # noqa: E731
-            model, s, p, q, chunk=chunk, mesh=mesh, **opts)
+        move = lambda s, p, q: sim.move_tcp_batch(model, s, p, q, chunk=chunk, mesh=mesh)  # noqa: E731
     else:
-        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q, **opts))
+        move = jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q))
     move = jax.jit(move)
     t0 = time.perf_counter()
     state = move(state, put(cmd[0]), quat)
@@ -174,7 +171,7 @@ def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
     held = x[:, fm.held] + 0.002
     blocks = jax.jit(jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)))(x)
     fac = jax.jit(jax.vmap(flex.block_cholesky))(*blocks)
-    chord = inspect.signature(sim.move_tcp).parameters["chord"].default  # the default control step's
+    chord = model.opt.chord  # the default control step's
     rhs = x[:, fm.free].reshape(batch, fm.n_free_layers, fm.block)
     p = jnp.asarray(commands(batch, 2)[1])
     parts = [

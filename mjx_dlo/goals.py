@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import hashlib
 import json
 import os
 import time
@@ -31,6 +32,7 @@ import numpy as np
 from flax import struct
 
 from mjx_dlo import boxes, sim
+from mjx_dlo.options import Options
 from mjx_dlo.scene import SceneModel
 from mjx_dlo.version import SIM_VERSION
 
@@ -104,23 +106,24 @@ def goal_set(points, zeta=None, tcp_pos=None, tcp_quat=None, path=None, path_len
 
 
 def save(path: str | Path, goals: GoalSet, model: SceneModel, meta: dict) -> Path:
-    """Write a goal set as ``.npz`` (no pickle) with the format version, the simulator version, the scene hash
-    and the generation parameters ``meta``."""
+    """Write a goal set as ``.npz`` (no pickle) with the format version, the simulator version, the scene hash,
+    the control-step options it was made with (``model.opt``) and the generation parameters ``meta``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     arrays = {f.name: np.asarray(getattr(goals, f.name)) for f in dataclasses.fields(GoalSet)}
     np.savez_compressed(tmp, format_version=FORMAT_VERSION, sim_version=SIM_VERSION, scene_hash=model.scene_hash,
-             meta=json.dumps(meta, sort_keys=True), **arrays)
+             options=json.dumps(model.opt.asdict(), sort_keys=True), meta=json.dumps(meta, sort_keys=True), **arrays)
     os.replace(tmp, path)  # atomic: an interrupted write never leaves a half file under the real name
     return path
 
 
 def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
-    """Read a goal set file; with ``model``, check it was made on that scene.
+    """Read a goal set file; with ``model``, check it was made on that scene with its options (``model.opt``; a
+    file that records none was made with the defaults).
 
     Raises FileNotFoundError, or ValueError for a corrupt file, another format version, another simulator
-    version (:data:`mjx_dlo.version.SIM_VERSION`) or another scene.
+    version (:data:`mjx_dlo.version.SIM_VERSION`), another scene or other control-step options.
     """
     path = Path(path)
     if not path.is_file():
@@ -143,6 +146,15 @@ def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
     if model is not None and str(data["scene_hash"]) != model.scene_hash:
         raise ValueError(f"goal set {path} was made on another scene (hash {str(data['scene_hash'])[:12]}, "
                          f"this scene {model.scene_hash[:12]}): regenerate it for this scene")
+    if model is not None:
+        try:
+            made_with = Options.from_dict(json.loads(str(data["options"]))) if "options" in data else Options()
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"cannot read goal set {path}: its options are corrupt ({err})") from err
+        if made_with != model.opt:
+            diff = {k: v for k, v in made_with.asdict().items() if model.opt.asdict()[k] != v}
+            raise ValueError(f"goal set {path} was made with other control-step options ({diff}, this model "
+                             f"{ {k: model.opt.asdict()[k] for k in diff} }): regenerate it with this model")
     return goal_set(data["points"], data["zeta"], data["tcp_pos"], data["tcp_quat"], data["path"],
                     data["path_len"])
 
@@ -173,9 +185,16 @@ def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure
 
 
 def file_name(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str) -> str:
-    """The file name of a generated goal set (see :func:`set_path`)."""
-    return (f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}-sim{SIM_VERSION}"
+    """The file name of a generated goal set (see :func:`set_path`); control-step options other than the
+    defaults add their hash (``-opt<hash>``)."""
+    opt = "" if model.opt == Options() else f"-opt{options_hash(model.opt)}"
+    return (f"{name}-{model.scene_hash[:12]}-{procedure}-n{n_per_zeta}-s{seed}{opt}-sim{SIM_VERSION}"
             f"-v{FORMAT_VERSION}.npz")
+
+
+def options_hash(opt: Options) -> str:
+    """12 hex digits of the sha256 of the options' sorted JSON: names the options in a file name."""
+    return hashlib.sha256(json.dumps(opt.asdict(), sort_keys=True).encode()).hexdigest()[:12]
 
 
 # --------------------------------------------------------------------------- generation
@@ -356,7 +375,8 @@ def load_or_generate(
     t0 = time.perf_counter()
     goals = generate(model, name, n_per_zeta=n_per_zeta, seed=seed, procedure=procedure, progress=progress)
     meta = {"name": name, "seed": seed, "n_per_zeta": n_per_zeta, "procedure": procedure, "sim_version": SIM_VERSION,
-            "params": dataclasses.asdict(model.params), "seconds": time.perf_counter() - t0}
+            "params": dataclasses.asdict(model.params), "options": model.opt.asdict(),
+            "seconds": time.perf_counter() - t0}
     save(path, goals, model, meta)
     return goals
 

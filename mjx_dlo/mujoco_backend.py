@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_dlo import robot, scene, simstate
+from mjx_dlo import options, robot, scene, simstate
 from mjx_dlo.scene import SceneModel
 
 #: Armature given to the arm's joints so that the bar's reaction cannot move the (kinematic) arm, kg m^2.
@@ -112,7 +112,7 @@ class MujocoBackend:
         settle_tol: float = 1e-4,
         max_settle_steps: int = 5000,
         max_substep: float = MAX_SUBSTEP,
-        max_subrot: float = simstate.MAX_SUBROT,
+        max_subrot: float = options.MAX_SUBROT,
         max_substeps: int = 64,
         iterations: int = 2000,
         tolerance: float = 1e-12,

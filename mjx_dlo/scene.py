@@ -24,6 +24,7 @@ import numpy as np
 from flax import struct
 
 from mjx_dlo import flex, robot
+from mjx_dlo.options import Options
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 
@@ -219,6 +220,8 @@ class SceneModel:
         field ``compiled``, a :class:`CompiledScene`).
       vert_order: (nvert,) MuJoCo flex vertex index of each JAX vertex (static numpy).
       scene_hash: sha256 of the compiled scene's MJCF (static), for data files made on this scene.
+      opt: how a control step follows its path and settles the bar (:class:`mjx_dlo.options.Options`,
+        static): ``model.replace(opt=sim.CONVERGED_PATH)``.
     """
 
     flex: flex.FlexModel
@@ -230,6 +233,7 @@ class SceneModel:
     compiled: CompiledScene = struct.field(pytree_node=False)
     vert_order: tuple = struct.field(pytree_node=False)
     scene_hash: str = struct.field(pytree_node=False)
+    opt: Options = struct.field(pytree_node=False, default=Options())
 
     @property
     def mj_model(self) -> mujoco.MjModel:
@@ -352,6 +356,7 @@ def load(
     params: SceneParams | None = None,
     *,
     scene_path: str | Path | None = None,
+    opt: Options | None = None,
     **overrides,
 ) -> SceneModel:
     """Compile the scene (a variant of it) and extract the JAX model.
@@ -359,9 +364,12 @@ def load(
     Args:
       params: a :class:`SceneParams`; keyword overrides (``length=1.2, young=0.59e6, ...``) replace fields.
       scene_path: another scene MJCF (must include a ``dlo.xml`` with a ``<flexcomp>`` and the Panda).
+      opt: the control step's options (default :class:`mjx_dlo.options.Options`).
     Raises:
       FileNotFoundError: the MJCF path does not exist.  ValueError: bad parameters or MJCF.
     """
+    if opt is not None and not isinstance(opt, Options):
+        raise TypeError(f"opt must be a sim.Options, got {type(opt).__name__}")
     p = dataclasses.replace(params or SceneParams(), **overrides).resolved()
     xml = scene_xml(p, Path(scene_path) if scene_path is not None else None)
     try:
@@ -397,6 +405,7 @@ def load(
         compiled=CompiledScene(m_held, physics_hash(xml)),
         vert_order=tuple(int(i) for i in order),
         scene_hash=physics_hash(xml),
+        opt=opt if opt is not None else Options(),
     )
 
 

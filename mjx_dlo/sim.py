@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import warnings
-from types import MappingProxyType
 from typing import NamedTuple
 
 import jax
@@ -30,10 +29,9 @@ from jax.sharding import Mesh, PartitionSpec
 
 from mjx_dlo import flex, robot, scene
 from mjx_dlo.mujoco_backend import MujocoBackend
+from mjx_dlo.options import CONVERGED_PATH, MAX_SUBROT, MAX_SUBSTEP, Options  # noqa: F401 (re-exported)
 from mjx_dlo.scene import SceneModel, SceneParams
-from mjx_dlo.simstate import (  # re-exported: the state and limits both engines share
-    MAX_SUBROT,
-    MAX_SUBSTEP,
+from mjx_dlo.simstate import (  # re-exported: the state both engines share
     REASONS,
     SimState,
     check_command,
@@ -41,25 +39,11 @@ from mjx_dlo.simstate import (  # re-exported: the state and limits both engines
 )
 from mjx_dlo.transforms import mat_to_quat
 
-#: Path options of :func:`move_tcp` that converge every intermediate equilibrium
-#: (``sim.move_tcp(..., **sim.CONVERGED_PATH)``): each sub-step solved to 1e-5 m, sub-steps of 1.5 cm, the
-#: gripper's motion carried down the bar in full, and two steps per factorisation at the same pose. The
-#: defaults take one Newton or chord step per intermediate sub-step instead, on a finer path, with one
-#: factorisation serving up to three sub-steps (``chord_path``). Both end in equilibrium to the same
-#: tolerances. These options are the reference that the cheaper default path is checked against: the statics
-#: tests run both against MuJoCo C, and the benchmarks compare their speed and branches (``--settle
-#: converged``). From the same 1,536 starts (``python -m benchmarks.branches``, seeds 0 and 1) the defaults take
-#: 3.7 Newton iterations (factorisations) per control step against 7.9, and end on the other branch than
-#: MuJoCo C's converged dynamics in 41 control steps against 44 (MuJoCo C at h = 2 s, the timestep the speed
-#: benchmarks compare against: 144; ``benchmarks/RESULTS.md``, "Branches: which equilibrium a control step
-#: reaches").
-CONVERGED_PATH = MappingProxyType({"xtol_path": 1e-5, "max_substep": 0.015, "carry": 1.0, "chord": 1,
-                                   "chord_path": False})
 
-
-def load(params: SceneParams | None = None, **overrides) -> SceneModel:
-    """Compile the default scene or a variant (see :class:`mjx_dlo.scene.SceneParams`)."""
-    return scene.load(params, **overrides)
+def load(params: SceneParams | None = None, *, opt: Options | None = None, **overrides) -> SceneModel:
+    """Compile the default scene or a variant (see :class:`mjx_dlo.scene.SceneParams`), with the control step's
+    options ``opt`` (default :class:`Options`; ``model.replace(opt=...)`` changes them later)."""
+    return scene.load(params, opt=opt, **overrides)
 
 
 def init(model: SceneModel) -> SimState:
@@ -96,36 +80,16 @@ def settle(model: SceneModel, state: SimState) -> SimState:
     return state.replace(x=x, v=jnp.zeros_like(x), iterations=info.iterations, residual=info.residual)
 
 
-#: The options of :func:`move_tcp`, static arguments of its compiled program (hashed by value).
-MOVE_OPTIONS = ("max_substep", "max_subrot", "max_substeps", "xtol", "ftol", "xtol_path", "max_iter", "chord",
-                "carry", "chord_path")
-
-
-@functools.partial(jax.jit, static_argnames=MOVE_OPTIONS)
-def move_tcp(
-    model: SceneModel,
-    state: SimState,
-    pos: jax.Array,
-    quat: jax.Array,
-    *,
-    max_substep: float = MAX_SUBSTEP,
-    max_subrot: float = MAX_SUBROT,
-    max_substeps: int = 64,
-    xtol: float = 1e-8,
-    ftol: float = 1e-6,
-    xtol_path: float = 1.0,
-    max_iter: int = 40,
-    chord: int = 2,
-    carry: float = 0.75,
-    chord_path: bool = True,
-) -> SimState:
+@jax.jit
+def move_tcp(model: SceneModel, state: SimState, pos: jax.Array, quat: jax.Array) -> SimState:
     """The paper's control step: move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz, and let the bar settle.
 
-    Pure and jit / vmap-able. Compiled once per scene structure and option values (the model's arrays are
-    arguments of the jitted function, not constants), so eager calls in a Python loop reuse one program.
-    A command the arm cannot follow (joint limits, IK error over 1 cm, non-finite
-    input), or one after which no equilibrium is found, leaves the state as it was with ``rejected`` set and
-    ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
+    Pure and jit / vmap-able. Follows the model's options ``model.opt`` (:class:`Options`; for another path,
+    ``move_tcp(model.replace(opt=CONVERGED_PATH), ...)``). Compiled once per scene structure and options (the
+    model's arrays are arguments of the jitted function, not constants; the options are hashed by value), so
+    eager calls in a Python loop reuse one program. A command the arm cannot follow (joint limits, IK error
+    over 1 cm, non-finite input), or one after which no equilibrium is found, leaves the state as it was with
+    ``rejected`` set and ``reason`` saying why (:data:`REASONS`); ``diverged`` flags a non-finite bar.
 
     The path is followed by one flat loop of Newton iterations (:func:`mjx_dlo.flex.newton_step`: one
     factorisation of the Hessian, then 1 + ``chord`` steps with it), so that under ``vmap`` the batch costs as
@@ -138,41 +102,11 @@ def move_tcp(
     the same pose and judged together. The final equilibrium is converged to ``xtol`` and ``ftol``.
     :data:`CONVERGED_PATH` converges every intermediate equilibrium instead (the same final accuracy at about
     twice the Newton iterations: the reference path the defaults are checked against).
-
-    Args:
-      max_substep, max_subrot: longest TCP move (m) / turn (rad) between two equilibria along the path.
-      max_substeps: cap on the number of sub-steps (longer paths take longer sub-steps).
-      xtol, xtol_path: Newton tolerances (largest vertex step, m) for the final and intermediate sub-steps.
-      ftol: the final equilibrium's tolerance on the net force (largest on a free vertex, N) where its last
-        Newton step started.
-      max_iter: Newton iteration budget per sub-step.
-      chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
-      carry: share of the gripper's first sub-step carried to the bar's top layers by the predictor (the
-        top layer itself always goes with the gripper).
-      chord_path: the chord steps go on along the path (each step judged on its own), rather than all at one
-        sub-step's pose.
     """
-    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry,
-                   chord_path)
-    path = _plan(model, state, pos, quat, opts)
-    body = _newton_body(model, path, opts)
-    c = jax.lax.while_loop(lambda c: _active(path, c), body, _start(model, state, path, opts.carry))
-    return _finish(model, state, path, c)
-
-
-class _Settle(NamedTuple):
-    """The path and Newton options of :func:`move_tcp` and :func:`move_tcp_batch` (static)."""
-
-    max_substep: float
-    max_subrot: float
-    max_substeps: int
-    xtol: float
-    ftol: float
-    xtol_path: float
-    max_iter: int
-    chord: int
-    carry: float
-    chord_path: bool
+    path = _plan(model, state, pos, quat)
+    body = _newton_body(model, path)
+    loop = jax.lax.while_loop(lambda lp: _active(path, lp), body, _start(model, state, path))
+    return _finish(model, state, path, loop)
 
 
 @struct.dataclass
@@ -186,7 +120,8 @@ class _Path:
     budget: jax.Array
 
 
-def _plan(model, state, pos, quat, opts: _Settle) -> _Path:
+def _plan(model: SceneModel, state: SimState, pos, quat) -> _Path:
+    opts = model.opt
     pos = jnp.asarray(pos, jnp.float64)
     quat = jnp.asarray(quat, jnp.float64)
     res = robot.ik(model.arm, state.q, pos, quat)
@@ -199,35 +134,49 @@ def _pose_at(model, path: _Path, k):
     return robot.tcp_pose(model.arm, path.q0 + k / jnp.maximum(path.n, 1) * (path.q1 - path.q0))
 
 
-# The Newton loop's carry: (sub-step k, x, previous equilibrium, iterations, shift, failed before).
-_Carry = tuple
+class _Loop(NamedTuple):
+    """The state of the flat Newton loop over a control step's sub-steps (per environment).
+
+    Attributes:
+      k: () int32 the sub-step being solved (1 .. path.n; past n when the path is done).
+      x: (nvert, 3) the current iterate, m.  x_prev: (nvert, 3) the last sub-step's equilibrium, m.
+      iterations: () int32 Newton iterations so far.  shift: () the Hessian's current diagonal shift.
+      failed: () bool, the last factorisation's step failed (for the shift schedule).
+    """
+
+    k: jax.Array
+    x: jax.Array
+    x_prev: jax.Array
+    iterations: jax.Array
+    shift: jax.Array
+    failed: jax.Array
 
 
-def _start(model: SceneModel, state: SimState, path: _Path, carry: float) -> _Carry:
-    """The loop's first carry: the bar carried along with the gripper's first sub-step, weighted from 0 at
-    the clamp to ``carry`` at the top (a predictor for the first equilibrium; the held layer is set to the
-    gripper's pose by the Newton iteration itself)."""
+def _start(model: SceneModel, state: SimState, path: _Path) -> _Loop:
+    """The loop's first state: the bar carried along with the gripper's first sub-step, weighted from 0 at
+    the clamp to ``model.opt.carry`` at the top (a predictor for the first equilibrium; the held layer is set to
+    the gripper's pose by the Newton iteration itself)."""
     fm = model.flex
-    weight = jnp.repeat(jnp.linspace(0.0, carry, fm.n_layers), fm.n_per)[:, None]
+    weight = jnp.repeat(jnp.linspace(0.0, model.opt.carry, fm.n_layers), fm.n_per)[:, None]
     a, b = _pose_at(model, path, 0), _pose_at(model, path, 1)
     moved = b[0] + (state.x - a[0]) @ (b[1] @ a[1].T).T
     x_start = state.x + weight * (moved - state.x)
-    return (jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64), jnp.zeros((), bool))
+    return _Loop(jnp.int32(1), x_start, state.x, jnp.int32(0), jnp.zeros((), jnp.float64), jnp.zeros((), bool))
 
 
-def _active(path: _Path, c: _Carry) -> jax.Array:
+def _active(path: _Path, lp: _Loop) -> jax.Array:
     """() bool: the environment's path is not finished and its iteration budget not spent."""
-    return (c[0] <= path.n) & (c[3] < path.budget)
+    return (lp.k <= path.n) & (lp.iterations < path.budget)
 
 
-def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
-    """One Newton iteration of the flat loop over the path's sub-steps (carry -> carry).
+def _newton_body(model: SceneModel, path: _Path):
+    """One Newton iteration of the flat loop over the path's sub-steps (:class:`_Loop` -> :class:`_Loop`).
 
     One factorisation of the Hessian, then 1 + ``opts.chord`` steps with it (:func:`mjx_dlo.flex.newton_step`).
     With ``opts.chord_path`` each step is judged on its own, and a step that ends an intermediate sub-step is
     followed by the next one at the next sub-step's gripper pose, from the predicted state: one
     factorisation then serves up to 1 + ``chord`` sub-steps."""
-    fm = model.flex
+    fm, opts = model.flex, model.opt
 
     def held_at(k):
         p, r = _pose_at(model, path, k)
@@ -243,8 +192,8 @@ def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
         return (jnp.where(conv, k + 1, k), jnp.where(advance, 2.0 * x_new - x_prev, x_new),
                 jnp.where(advance, x_new, x_prev))
 
-    def body(c: _Carry) -> _Carry:
-        k, x, x_prev, it, shift, failed_before = c
+    def body(lp: _Loop) -> _Loop:
+        k, x, x_prev, it, shift, failed_before = lp
         if not opts.chord_path:
             x_new, step, force, failed = flex.newton_step(fm, x, held_at(k), shift, opts.chord)
             k, x, x_prev = judge(k, x, x_prev, x_new, step, force)
@@ -264,16 +213,16 @@ def _newton_body(model: SceneModel, path: _Path, opts: _Settle):
                 on = k <= path.n
                 moved = judge(k, x, x_prev, x_new, step, force)
                 k, x, x_prev = jax.tree.map(lambda a, b, on=on: jnp.where(on, a, b), moved, (k, x, x_prev))
-        return (k, x, x_prev, it + 1, flex.next_shift(shift, failed, failed_before), failed)
+        return _Loop(k, x, x_prev, it + 1, flex.next_shift(shift, failed, failed_before), failed)
 
     return body
 
 
-def _finish(model: SceneModel, state: SimState, path: _Path, c: _Carry) -> SimState:
+def _finish(model: SceneModel, state: SimState, path: _Path, lp: _Loop) -> SimState:
     fm = model.flex
     res = path.ik
-    k, x, _, iters, _, _ = c
-    conv = k > path.n
+    x, iters = lp.x, lp.iterations
+    conv = lp.k > path.n
     finite = jnp.all(jnp.isfinite(x))
     inside = jnp.max(jnp.abs(x - fm.x0)) < 5.0
     diverged = res.ok & ~(finite & inside)
@@ -303,16 +252,6 @@ def move_tcp_batch(
     *,
     chunk: int = 64,
     inner: int = 1,
-    max_substep: float = MAX_SUBSTEP,
-    max_subrot: float = MAX_SUBROT,
-    max_substeps: int = 64,
-    xtol: float = 1e-8,
-    ftol: float = 1e-6,
-    xtol_path: float = 1.0,
-    max_iter: int = 40,
-    chord: int = 2,
-    carry: float = 0.75,
-    chord_path: bool = True,
     mesh: Mesh | None = None,
     max_batch: int | None = None,
 ) -> SimState:
@@ -331,7 +270,7 @@ def move_tcp_batch(
     that finishes after an odd count holds its slot for one more iteration: at 128 environments per device
     the rounds compute 11.7% more environment-iterations than are needed, against 6.2% with 1;
     ``benchmarks/RESULTS.md``, "Batching and packing".)
-    Arguments as :func:`move_tcp`.
+    Follows ``model.opt`` as :func:`move_tcp` does.
 
     ``mesh``: a 1-D device mesh to split the batch over (``jax.shard_map``): each device packs and settles
     its own share with no communication. On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
@@ -342,63 +281,59 @@ def move_tcp_batch(
     (each slice packed as above; the result is the same). Default: :data:`MAX_MESH_BATCH` when ``mesh`` spans
     several host devices, where larger shares have hung XLA's CPU runtime; otherwise the whole batch at once.
     """
-    opts = _Settle(max_substep, max_subrot, max_substeps, xtol, ftol, xtol_path, max_iter, chord, carry,
-                   chord_path)
     if mesh is not None and mesh.size > 1:
         spec = PartitionSpec(mesh.axis_names[0])
         cap = max_batch if max_batch is not None else (MAX_MESH_BATCH if _host_devices(mesh) else None)
-        local = functools.partial(_sliced, model, opts, mesh_chunk(chunk, mesh), inner, cap)
+        local = functools.partial(_sliced, model, mesh_chunk(chunk, mesh), inner, cap)
         return jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)(
             states, pos, quat)
-    return _sliced(model, opts, chunk, inner, max_batch, states, pos, quat)
+    return _sliced(model, chunk, inner, max_batch, states, pos, quat)
 
 
-def _sliced(model: SceneModel, opts: _Settle, chunk: int, inner: int, cap: int | None, states: SimState, pos,
-            quat) -> SimState:
+def _sliced(model: SceneModel, chunk: int, inner: int, cap: int | None, states: SimState, pos, quat) -> SimState:
     """:func:`_packed` on slices of at most ``cap`` environments, one after another (``lax.map``): the batch
     is cut into k = ceil(n / cap) equal slices, padded with copies of the last environment (dropped after)."""
     if cap is not None and cap < 1:
         raise ValueError(f"max_batch must be at least 1, got {cap}")
     n = states.x.shape[0]
     if cap is None or n <= cap:
-        return _packed(model, opts, chunk, inner, states, pos, quat)
+        return _packed(model, chunk, inner, states, pos, quat)
     k = -(-n // cap)
     m = -(-n // k)
     args = (states, pos, quat)
     if k * m > n:
         args = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], k * m - n, axis=0)]), args)
     args = jax.tree.map(lambda a: a.reshape(k, m, *a.shape[1:]), args)
-    out = jax.lax.map(lambda a: _packed(model, opts, chunk, inner, *a), args)
+    out = jax.lax.map(lambda a: _packed(model, chunk, inner, *a), args)
     return jax.tree.map(lambda a: a.reshape(k * m, *a.shape[2:])[:n], out)
 
 
-def _packed(model: SceneModel, opts: _Settle, chunk: int, inner: int, states: SimState, pos, quat) -> SimState:
+def _packed(model: SceneModel, chunk: int, inner: int, states: SimState, pos, quat) -> SimState:
     """The body of :func:`move_tcp_batch` on one device."""
     n_env = states.x.shape[0]
-    path = jax.vmap(lambda s, p, q: _plan(model, s, p, q, opts))(states, pos, quat)
-    carry = jax.vmap(lambda s, pa: _start(model, s, pa, opts.carry))(states, path)
+    path = jax.vmap(lambda s, p, q: _plan(model, s, p, q))(states, pos, quat)
+    loops = jax.vmap(lambda s, pa: _start(model, s, pa))(states, path)
     sizes = chunk_sizes(chunk, n_env)
 
-    def masked(pa, c):
-        new, on = _newton_body(model, pa, opts)(c), _active(pa, c)
-        return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, c)
+    def masked(pa, lp):
+        new, on = _newton_body(model, pa)(lp), _active(pa, lp)
+        return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, lp)
 
-    def round_(size, loop):
-        carry, on = loop  # on: (n_env,) bool, the environments still iterating
+    def round_(size, rnd):
+        loops, on = rnd  # on: (n_env,) bool, the environments still iterating
         idx = jnp.argsort(~on, stable=True)[:size].astype(jnp.int32)  # the active environments first
-        sub_path, sub = jax.tree.map(lambda a: a[idx], (path, carry))
-        sub = jax.lax.fori_loop(0, inner, lambda _, c: jax.vmap(masked)(sub_path, c), sub)
-        carry = jax.tree.map(lambda a, b: a.at[idx].set(b), carry, sub)
-        return carry, on.at[idx].set(jax.vmap(_active)(sub_path, sub))
+        sub_path, sub = jax.tree.map(lambda a: a[idx], (path, loops))
+        sub = jax.lax.fori_loop(0, inner, lambda _, lp: jax.vmap(masked)(sub_path, lp), sub)
+        loops = jax.tree.map(lambda a, b: a.at[idx].set(b), loops, sub)
+        return loops, on.at[idx].set(jax.vmap(_active)(sub_path, sub))
 
     # Rounds of the largest chunk while the environments still iterating fill it, then of the next smaller
     # one, down to the smallest, which runs until none is left (the active count only falls).
-    loop = (carry, jax.vmap(_active)(path, carry))
+    rnd = (loops, jax.vmap(_active)(path, loops))
     for size in reversed(sizes):
         least = size if size != sizes[0] else 1
-        loop = jax.lax.while_loop(lambda lp, m=least: jnp.sum(lp[1]) >= m, functools.partial(round_, size), loop)
-    carry = loop[0]
-    return jax.vmap(lambda s, pa, c: _finish(model, s, pa, c))(states, path, carry)
+        rnd = jax.lax.while_loop(lambda r, m=least: jnp.sum(r[1]) >= m, functools.partial(round_, size), rnd)
+    return jax.vmap(lambda s, pa, lp: _finish(model, s, pa, lp))(states, path, rnd[0])
 
 
 #: Largest chunk :func:`move_tcp_batch` packs into on several host (CPU) devices. With 128, XLA's CPU runtime
@@ -451,6 +386,7 @@ def step(model: SceneModel, state: SimState, q_next: jax.Array) -> SimState:
 __all__ = [
     "REASONS",
     "CONVERGED_PATH",
+    "Options",
     "SimState",
     "load",
     "init",

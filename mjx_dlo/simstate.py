@@ -1,4 +1,4 @@
-"""What both engines share: the simulator's state, the reasons a command is rejected, the sub-step limits of a
+"""What both engines share: the simulator's state, the reasons a command is rejected, the sub-steps of a
 commanded path, and the checks of a command at the API boundary. :mod:`mjx_dlo.sim` (JAX) and
 :mod:`mjx_dlo.mujoco_backend` (MuJoCo's C engine) both build on it; ``sim`` re-exports every name.
 """
@@ -16,10 +16,6 @@ from mjx_dlo.transforms import rotation_error
 
 #: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
 REASONS = (*robot.REASONS, "no equilibrium")
-#: Longest TCP move (m) and turn (rad) between two sub-steps along a commanded path (the JAX engine's
-#: defaults; MuJoCo's C engine follows the path in steps of its own, ``mjx_dlo.mujoco_backend.MAX_SUBSTEP``).
-MAX_SUBSTEP = 0.01
-MAX_SUBROT = 0.075
 
 
 @struct.dataclass

@@ -47,6 +47,7 @@ from mjx_dlo.ddpg import noise as ou
 from mjx_dlo.ddpg import replay
 from mjx_dlo.ddpg.losses import REDUCE, LearnerState, init_learner, make_update
 from mjx_dlo.ddpg.networks import HIDDEN, Networks, make_networks
+from mjx_dlo.version import SIM_VERSION
 
 MODES = ("position", "orientation", "ac3", "ac6")
 #: Config fields that may change between a checkpoint and its resumed run (they do not change the numbers).
@@ -316,6 +317,15 @@ def _env_meta(env) -> dict:
             "action_size": int(env.action_size), "episode_length": int(env.episode_length)}
 
 
+def _sim_meta(env) -> dict:
+    """The simulator a run's environment steps: its version, scene and control-step options (none for an
+    environment without a scene model)."""
+    model = getattr(env, "model", None)
+    if model is None:
+        return {}
+    return {"sim": {"version": SIM_VERSION, "scene_hash": model.scene_hash, "options": model.opt.asdict()}}
+
+
 def check_resumable(meta: dict, cfg: TrainConfig, env) -> None:
     """Raise CheckpointError if checkpoint ``meta`` was made for another environment or training setup."""
     where = meta.get("path", "the checkpoint")
@@ -400,7 +410,8 @@ def train(
     key = jax.random.PRNGKey(cfg.seed)
     sh = prog.shardings(mesh, jax.eval_shape(prog.init, key))
     state = jax.jit(prog.init, out_shardings=sh)(key)
-    meta_base = {"env": _env_meta(env), "networks": {"hidden": list(cfg.hidden)}, "config": cfg.to_dict()}
+    meta_base = {"env": _env_meta(env), **_sim_meta(env), "networks": {"hidden": list(cfg.hidden)},
+                 "config": cfg.to_dict()}
 
     if resume:
         found = ckpt.checkpoints(folder)

@@ -226,6 +226,15 @@ def test_bad_input(model, seen, envs, tmp_path):
     with pytest.raises(ValueError, match="another scene"):
         goals.load(f, other)
     assert len(goals.load(f, model)) == len(seen)
+    # a set records the control-step options it was made with; another model's options are refused, and a set
+    # made with other options is named apart in the cache
+    converged = model.replace(opt=sim.CONVERGED_PATH)
+    with pytest.raises(ValueError, match="other control-step options.*xtol_path"):
+        goals.load(f, converged)
+    assert goals.set_path("seen", converged, 0, 7, "paths", tmp_path) != goals.set_path("seen", model, 0, 7, "paths",
+                                                                                        tmp_path)
+    assert goals.set_path("seen", model.replace(opt=sim.Options()), 0, 7, "paths", tmp_path).name == \
+        goals.file_name("seen", model, 0, 7, "paths")
     bad = tmp_path / "corrupt.npz"
     bad.write_bytes(f.read_bytes()[:200])
     with pytest.raises(ValueError, match="corrupt"):

@@ -89,7 +89,7 @@ def command_paths(model, pos, ab):
 
 
 #: The option sets of sim.move_tcp that the statics are checked with: the defaults and sim.CONVERGED_PATH.
-SETTLES = {"default": {}, "converged": dict(sim.CONVERGED_PATH)}
+SETTLES = {"default": sim.Options(), "converged": sim.CONVERGED_PATH}
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +100,8 @@ def statics(model, move_batch):
     pos, ab = sample_poses(model, rng, N_POSES)
     cmd_pos, cmd_quat, counts = command_paths(model, pos, ab)
 
-    moves = {"default": move_batch,
-             "converged": jax.jit(jax.vmap(lambda s, p, q: sim.move_tcp(model, s, p, q, **SETTLES["converged"])))}
+    converged = model.replace(opt=SETTLES["converged"])
+    moves = {"default": move_batch, "converged": jax.jit(jax.vmap(lambda s, p, q: sim.move_tcp(converged, s, p, q)))}
     states = {name: batch(sim.init(model), N_POSES) for name in moves}
     ref = sim.MujocoBackend(model, settle_tol=MJ_SETTLE_TOL)
     mj = [ref.init() for _ in range(N_POSES)]
@@ -166,7 +166,8 @@ def test_chord_path_with_one_step_per_factorisation_is_the_plain_path(model):
     quat = np.stack([down_quat(a, b) for a, b in rng.uniform(-0.2, 0.2, (n, 2))])
     out = {}
     for chord_path in (True, False):
-        move = jax.jit(jax.vmap(lambda s, p, q, c=chord_path: sim.move_tcp(model, s, p, q, chord=0, chord_path=c)))
+        m = model.replace(opt=model.opt.replace(chord=0, chord_path=chord_path))
+        move = jax.jit(jax.vmap(lambda s, p, q, m=m: sim.move_tcp(m, s, p, q)))
         out[chord_path] = move(batch(s0, n), jnp.asarray(pos), jnp.asarray(quat))
     assert not np.any(np.asarray(out[True].rejected))
     assert np.min(np.asarray(out[True].iterations)) >= 3  # several sub-steps each
@@ -363,6 +364,25 @@ def test_bad_input():
         sim.check_command(np.zeros((2, 3)), np.ones((2, 4)), batch_shape=(3,))
 
 
+def test_options_live_on_the_model(model):
+    """sim.Options: validated, compared and hashed by value, a static part of the model's pytree (so a jitted
+    program tells two options apart and shares one program between equal ones), recorded as a JSON-able dict."""
+    assert model.opt == sim.Options() and hash(sim.Options(max_substep=1)) == hash(sim.Options(max_substep=1.0))
+    structure = jax.tree_util.tree_structure
+    assert structure(model.replace(opt=sim.Options(chord=2))) == structure(model)
+    assert structure(model.replace(opt=sim.CONVERGED_PATH)) != structure(model)
+    assert sim.Options.from_dict(json.loads(json.dumps(sim.CONVERGED_PATH.asdict()))) == sim.CONVERGED_PATH
+    assert sim.Options.from_dict({"chord": 1}) == sim.Options(chord=1)
+    for bad in ({"chord": 1.5}, {"max_substep": 0.0}, {"xtol": float("nan")}, {"carry": 2.0},
+                {"chord_path": 1}, {"max_iter": 0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            sim.Options(**bad)
+    with pytest.raises(TypeError, match="no field chrd"):
+        sim.Options().replace(chrd=1)
+    with pytest.raises(TypeError, match="sim.Options"):
+        sim.load(opt={"chord": 1})
+
+
 def test_move_tcp_batch_rejects_a_nonpositive_max_batch(model):
     states = batch(sim.init(model), 2)
     pos, quat = jnp.broadcast_to(states.tcp_pos[0], (2, 3)), jnp.broadcast_to(states.tcp_quat[0], (2, 4))
@@ -502,3 +522,7 @@ def test_eager_calls_compile_once(model):
     again = sim.load()
     np.testing.assert_allclose(sim.move_tcp(again, s, jnp.array([0.53, 0.0, 0.46]), quat).x, ref.x, atol=1e-12)
     assert sim.move_tcp._cache_size() == programs[0] and again.mj_model is not model.mj_model
+    # the options are hashed by value: options equal to the model's reuse its program
+    same = model.replace(opt=sim.Options(chord=2, carry=0.75))
+    np.testing.assert_allclose(sim.move_tcp(same, s, jnp.array([0.53, 0.0, 0.46]), quat).x, ref.x, atol=1e-12)
+    assert sim.move_tcp._cache_size() == programs[0]
