@@ -10,11 +10,12 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from mjx_dlo import ddpg, flex, robot, scene, sim  # noqa: E402
-from mjx_dlo.env import Env, EnvState, make  # noqa: E402
+from mjx_dlo.env import ACEnv, Env, EnvState, OrientationEnv, PositionEnv, make  # noqa: E402
 from mjx_dlo.goals import GoalSet, goal_set  # noqa: E402
 from mjx_dlo.gym import register as _register_gymnasium_ids  # noqa: E402
 
 _register_gymnasium_ids()  # gymnasium.make("mjx_dlo/Position-v0", ...): mjx_dlo.gym.IDS
 
 __version__ = "0.1.0"
-__all__ = ["ddpg", "flex", "robot", "scene", "sim", "make", "Env", "EnvState", "GoalSet", "goal_set", "__version__"]
+__all__ = ["ddpg", "flex", "robot", "scene", "sim", "make", "Env", "PositionEnv", "OrientationEnv", "ACEnv", "EnvState",
+           "GoalSet", "goal_set", "__version__"]

@@ -1,8 +1,11 @@
-"""Functional environments of the paper's agents: ``position`` (Agent_p), ``orientation`` (Agent_o), ``ac3``, ``ac6``.
+"""Functional environments of the paper's agents, one class per task over a shared base:
+:class:`PositionEnv` (Agent_p), :class:`OrientationEnv` (Agent_o), :class:`ACEnv` (AC3; ``rotate=True``: AC6).
 
-    env = mjx_dlo.make("position", reward="max", goals="seen")
+    gs = mjx_dlo.goals.load_or_generate(model, "seen")     # the caller makes or loads the goal set
+    env = mjx_dlo.PositionEnv.build(gs, model, reward="max")
+    env = mjx_dlo.make("position", reward="max", goals="seen")   # the same, by name (the registry)
     s = env.reset(key)              # pure; jax.vmap(env.reset)(keys) for a batch
-    s = env.step(s, action)         # action in [-1, 1]^3 (or ^6 for ac6)
+    s = env.step(s, action)         # action in [-1, 1]^3 (or ^6 for AC6)
     s.obs, s.reward, s.done, s.metrics["max_error"]
 
 The environment object holds only static things (the scene, the goals, the start states); an
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -61,22 +65,30 @@ class EnvState:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Env:
-    """One of the paper's environments. Build it with :func:`make`.
+    """What every task shares: the scene, the goals and their episode starts and pose boxes; reset, the physical
+    control step, the observation and the reward. Build a task's environment with its ``build`` (from a
+    :class:`GoalSet`) or :func:`make` (by name).
 
     Attributes:
-      mode: ``position``, ``orientation``, ``ac3`` or ``ac6``.  reward: metric name (:mod:`mjx_dlo.rewards`).
-      delta: success threshold of the metric, m (or rad in orientation mode).
-      episode_length: control steps per episode.  one_shot: orientation mode, the authors' zeta_out = action.
+      reward: metric name (:mod:`mjx_dlo.rewards`).  delta: success threshold of the metric, m (rad for
+      orientation).  episode_length: control steps per episode.
       model: the scene.  goals: the goal set.  starts: the episode start states, one per orientation.
       start_index: (N,) each goal's start state.  start_zetas: (S, 2) the start states' orientations, rad.
       box: the pose-box rule (:data:`mjx_dlo.boxes.BOX_RULES`).  pose_box: (S, 2, 3) each start's pose box, m.
     """
 
-    mode: str
+    #: The task's name (:data:`MODES`), its action and observation sizes, and whether the bar moves.
+    MODE: ClassVar[str] = ""
+    ACTION_SIZE: ClassVar[int] = 3
+    OBSERVATION_SIZE: ClassVar[int] = 30
+    PHYSICAL: ClassVar[bool] = True
+    #: Defaults of :meth:`build`: the success threshold (m or rad) and the episode length (control steps).
+    DELTA: ClassVar[float] = 0.05
+    EPISODE_LENGTH: ClassVar[int] = 300
+
     reward: str
     delta: float
     episode_length: int
-    one_shot: bool
     model: SceneModel
     goals: GoalSet
     starts: sim.SimState
@@ -87,6 +99,68 @@ class Env:
     #: Compiled programs of this environment (eager :meth:`reset` / :meth:`step`, the evaluation's rollouts),
     #: built on first use and freed with it.
     programs: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @classmethod
+    def build(cls, goals: GoalSet, model: SceneModel | None = None, *, reward: str = "max",
+              delta: float | None = None, episode_length: int | None = None, box: str | None = None, **task):
+        """The task's environment on the goal set ``goals`` (made or loaded by the caller: :mod:`mjx_dlo.goals`).
+
+        Args:
+          goals: the goals, each with its orientation zeta.  model: the scene (default ``sim.load()``); the goal
+            set must have been made on it.
+          reward: ``max`` (default), ``mean``, ``sum`` or ``dtw`` (:mod:`mjx_dlo.rewards`).
+          delta: success threshold (default :attr:`DELTA`).  episode_length: default :attr:`EPISODE_LENGTH`.
+          box: where commands are clipped (:data:`mjx_dlo.boxes.BOX_RULES`; default :meth:`default_box`).
+          task: the task's own fields (``one_shot`` of :class:`OrientationEnv`, ``rotate`` of :class:`ACEnv`).
+        """
+        if not isinstance(goals, GoalSet):
+            raise TypeError(f"goals must be a GoalSet (mjx_dlo.goals.load_or_generate makes one), got "
+                            f"{type(goals).__name__}")
+        rewards.check(reward)
+        model = model if model is not None else sim.load()
+        zetas = np.asarray(goals.zeta)
+        for z in np.unique(np.round(zetas, 6), axis=0):
+            boxes.pose_box(z)  # raises for an orientation without a workspace box
+        box = box if box is not None else cls.default_box(zetas)
+        if box not in boxes.BOX_RULES:
+            raise ValueError(f"unknown pose-box rule {box!r}; choose from {boxes.BOX_RULES}")
+        uniq, start_index = np.unique(np.round(cls.start_zetas_of(zetas), 6), axis=0, return_inverse=True)
+        if box == "zeta":
+            pose_box = boxes.pose_boxes(uniq)
+        else:
+            rule = boxes.UNION_POSE_BOX if box == "union" else boxes.FLAT_POSE_BOX
+            pose_box = np.repeat(rule[None], len(uniq), 0)
+        return cls(
+            reward=reward,
+            delta=float(delta if delta is not None else cls.DELTA),
+            episode_length=int(episode_length or cls.EPISODE_LENGTH),
+            model=model,
+            goals=goals,
+            starts=cls.start_states_of(model, uniq),
+            start_index=np.asarray(start_index, np.int32).reshape(-1),
+            start_zetas=np.asarray(uniq),
+            box=box,
+            pose_box=np.asarray(pose_box, np.float64),
+            **task,
+        )
+
+    @classmethod
+    def default_box(cls, zetas: np.ndarray) -> str:
+        """The pose-box rule when none is given: each goal's orientation's box (``zeta``)."""
+        return "zeta"
+
+    @classmethod
+    def start_zetas_of(cls, zetas: np.ndarray) -> np.ndarray:
+        """(N, 2) rad: the gripper orientation each goal's episode starts in (the goal's own)."""
+        return zetas
+
+    @classmethod
+    def start_states_of(cls, model: SceneModel, zetas: np.ndarray) -> sim.SimState:
+        """The settled episode starts (batched) for the distinct start orientations ``zetas`` (S, 2) rad."""
+        starts = goals_lib.start_states(model, zetas)
+        if bool(jnp.any(starts.rejected)):
+            raise ValueError(f"the arm cannot turn the gripper to zeta = {zetas[np.asarray(starts.rejected)]}")
+        return starts
 
     def compiled(self, key, make):
         """The program ``make()`` built once per ``key`` for this environment."""
@@ -102,12 +176,22 @@ class Env:
         return self.compiled(("eager", name), lambda: jax.jit(fn))(*args)
 
     @property
+    def mode(self) -> str:
+        """The task's name: ``position``, ``orientation``, ``ac3`` or ``ac6``."""
+        return self.MODE
+
+    @property
     def action_size(self) -> int:
-        return 6 if self.mode == "ac6" else 3
+        return self.ACTION_SIZE
 
     @property
     def observation_size(self) -> int:
-        return {"position": 30, "ac3": 30, "ac6": 36, "orientation": 18}[self.mode]
+        return self.OBSERVATION_SIZE
+
+    @property
+    def physical(self) -> bool:
+        """Whether an action moves the bar (not for Agent_o, which only chooses the gripper's angles)."""
+        return self.PHYSICAL
 
     # ------------------------------------------------------------------ reset
     def reset(self, key: jax.Array) -> EnvState:
@@ -122,33 +206,33 @@ class Env:
         """A new episode on goal ``goal_index`` (evaluation runs every goal once).
 
         Args:
-          theta: (3,) gripper angles, rad, to start with instead of the mode's default (the goal's zeta in
-            ``position`` mode, 0 otherwise), e.g. Agent_o's output when chaining MultiAC6. Unless ``start`` is
-            given, the bar then starts settled with the gripper at home turned to ``theta``
-            (:func:`mjx_dlo.goals.start_state`, one control step inside). The pose box stays the goal's.
+          theta: (3,) gripper angles, rad, to start with instead of the task's default (:meth:`start_theta`),
+            e.g. Agent_o's output when chaining MultiAC6. Unless ``start`` is given, the bar then starts settled
+            with the gripper at home turned to ``theta`` (:func:`mjx_dlo.goals.start_state`, one control step
+            inside). The pose box stays the goal's.
           start: the simulator state to start from (default: the episode start of the goal's orientation, or
-            the one made for ``theta``). Ignored in ``orientation`` mode (no bar physics).
+            the one made for ``theta``). Ignored without bar physics (:class:`OrientationEnv`).
         A diverged bar is restored to the goal's default start, whatever the episode started from.
         """
         g = jax.tree.map(lambda a: a[goal_index], self.goals)
         si = jnp.asarray(self.start_index)[goal_index]
         zeta = jnp.concatenate([g.zeta, jnp.zeros(1)])
-        if start is not None and self.mode != "orientation":
+        if start is not None and self.physical:
             s = start
-        elif theta is not None and self.mode != "orientation":
+        elif theta is not None and self.physical:
             s = goals_lib.start_state(self.model, jnp.asarray(theta, jnp.float64).reshape(3))
         else:
             s = jax.tree.map(lambda a: a[si], self.starts)
-        if theta is None:
-            theta = jnp.zeros(3) if self.mode == "orientation" else self._start_theta(zeta)
+        theta = self.start_theta(zeta) if theta is None else theta
         theta = jnp.asarray(theta, jnp.float64).reshape(3)
         info = {"goal": g.points, "zeta": zeta, "theta": theta, "prev_tcp": s.tcp_pos,
                 "prev_theta": theta, "goal_index": jnp.asarray(goal_index, jnp.int32),
                 "start_index": jnp.asarray(si, jnp.int32)}
         return self._finish(s, info, jnp.int32(0), rejected=jnp.zeros((), bool), diverged=jnp.zeros((), bool))
 
-    def _start_theta(self, zeta: jax.Array) -> jax.Array:
-        return jnp.zeros(3) if self.mode in ("ac3", "ac6") else zeta
+    def start_theta(self, zeta: jax.Array) -> jax.Array:
+        """(3,) rad: the gripper angles an episode on a goal of orientation ``zeta`` (3,) starts with."""
+        return zeta
 
     # ------------------------------------------------------------------ step
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -157,17 +241,8 @@ class Env:
         return self._eager("step", self._step, state, action)
 
     def _step(self, state: EnvState, action: jax.Array) -> EnvState:
-        action, info = self._begin(state, action)
-        if self.mode == "orientation":
-            # one-shot (the authors' code): the angles are the action, in [-1, 1] rad.
-            theta = action if self.one_shot else jnp.clip(info["theta"] + ACTION_SCALE * action,
-                                                          -THETA_LIMIT, THETA_LIMIT)
-            info["theta"] = theta
-            no = jnp.zeros((), bool)
-            return self._finish(state.sim, info, state.steps + 1, rejected=no, diverged=no)
-        target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action, state.info["start_index"])
-        new = sim.move_tcp(self.model, state.sim, target, boxes.tcp_quat(info["theta"]))
-        return self._settled(state, info, new)
+        info, target, quat = self._command_of(state, action)
+        return self._settled(state, info, sim.move_tcp(self.model, state.sim, target, quat))
 
     def step_batch(self, states: EnvState, actions: jax.Array, chunk: int = 64, mesh=None) -> EnvState:
         """:meth:`step` for a batch (leading axis of ``states``, ``actions`` (n, action_size)).
@@ -177,18 +252,15 @@ class Env:
         the batch then costs about its total iterations instead of its size times its slowest member's.
         ``mesh``: a 1-D device mesh to split the settles over (each device packs its own share).
         """
-        if self.mode == "orientation":
-            return jax.vmap(self.step)(states, actions)
-
-        def command(state, action):
-            action, info = self._begin(state, action)
-            target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action,
-                                                 state.info["start_index"])
-            return info, target, boxes.tcp_quat(info["theta"])
-
-        infos, targets, quats = jax.vmap(command)(states, actions)
+        infos, targets, quats = jax.vmap(self._command_of)(states, actions)
         new = sim.move_tcp_batch(self.model, states.sim, targets, quats, chunk=chunk, mesh=mesh)
         return jax.vmap(self._settled)(states, infos, new)
+
+    def _command_of(self, state: EnvState, action: jax.Array) -> tuple[dict, jax.Array, jax.Array]:
+        """A physical step's command: (info, TCP target (3,) m, TCP quaternion (4,) wxyz)."""
+        action, info = self._begin(state, action)
+        target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action, state.info["start_index"])
+        return info, target, boxes.tcp_quat(info["theta"])
 
     def _begin(self, state: EnvState, action: jax.Array) -> tuple[jax.Array, dict]:
         """A step's start: the cleaned action and the info dict with the state before the step recorded."""
@@ -203,32 +275,49 @@ class Env:
         info["theta"] = jnp.where(rejected, info["prev_theta"], info["theta"])
         start = jax.tree.map(lambda a: a[state.info["start_index"]], self.starts)
         new = jax.tree.map(lambda a, b: jnp.where(new.diverged, a, b), start, new)
-        info["theta"] = jnp.where(new.diverged, self._start_theta(info["zeta"]), info["theta"])
+        info["theta"] = jnp.where(new.diverged, self.start_theta(info["zeta"]), info["theta"])
         return self._finish(new, info, state.steps + 1, rejected=rejected, diverged=new.diverged)
 
     def command(self, tcp_pos: jax.Array, theta: jax.Array, action: jax.Array,
                 start_index: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """What an action commands (``position``, ``ac3``, ``ac6``): (TCP target (3,) m, gripper angles (3,) rad).
+        """What an action commands: (TCP target (3,) m, gripper angles (3,) rad).
 
         ``tcp_pos`` (3,) m, ``theta`` (3,) rad: the current TCP position and gripper angles; ``action``
         (action_size,) in [-1, 1] (see :func:`clean_action`); ``start_index`` () the episode's orientation.
-        The target moves ``ACTION_SCALE * action[:3]`` and is clipped to the episode's pose box; in ``ac6`` mode
-        the angles turn by ``ACTION_SCALE * action[3:]``, clipped to +-``THETA_LIMIT``. Shared by :meth:`step`
-        and the MuJoCo-backend evaluation (:mod:`mjx_dlo.evaluate.mujoco`).
+        The target moves ``ACTION_SCALE * action[:3]`` and is clipped to the episode's pose box; the angles
+        stay (:class:`ACEnv` with ``rotate`` turns them too). Shared by :meth:`step` and the MuJoCo-backend
+        evaluation (:mod:`mjx_dlo.evaluate.mujoco`).
         """
         box = jnp.asarray(self.pose_box)[start_index]
-        target = jnp.clip(tcp_pos + ACTION_SCALE * action[:3], box[0], box[1])
-        if self.mode == "ac6":
-            theta = jnp.clip(theta + ACTION_SCALE * action[3:], -THETA_LIMIT, THETA_LIMIT)
-        return target, theta
+        return jnp.clip(tcp_pos + ACTION_SCALE * action[:3], box[0], box[1]), theta
 
     # ------------------------------------------------------------------ observation, reward
+    def observe(self, tcp_pos: jax.Array, prev_tcp: jax.Array, theta: jax.Array, prev_theta: jax.Array,
+                zeta: jax.Array, features: jax.Array | None, goal: jax.Array) -> jax.Array:
+        """The observation (observation_size,) float32, the one function the environment and the MuJoCo-backend
+        evaluation build it with.
+
+        Args:
+          tcp_pos, prev_tcp: (3,) TCP position now and before the last step, m (their difference is the velocity).
+          theta, prev_theta: (3,) gripper angles now and before the last step, rad.  zeta: (3,) the goal's, rad.
+          features: (4, 3) the bar's feature points, m (None without bar physics).  goal: (4, 3) the goal's, m.
+        Here (Agent_p, AC3) (30,): [tcp, tcp velocity, features, goal].
+        """
+        return _f32_concat(tcp_pos, tcp_pos - prev_tcp, features.reshape(-1), goal.reshape(-1))
+
+    def errors(self, theta: jax.Array, zeta: jax.Array, features: jax.Array | None,
+               goal: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(metric, max error, mean error) (), the success metric (``-reward``) and the errors of a state: the
+        reward's metric (:mod:`mjx_dlo.rewards`) and the largest / mean distance between features (4, 3) and
+        goal (4, 3), m."""
+        d = rewards.distances(features, goal)
+        return rewards.metric(self.reward, features, goal), jnp.max(d), jnp.mean(d)
+
     def _finish(self, s: sim.SimState, info: dict, steps, *, rejected, diverged) -> EnvState:
         goal = info["goal"]
-        f = None if self.mode == "orientation" else sim.features(self.model, s)
-        metric, max_e, mean_e = goal_errors(self.mode, self.reward, info["theta"], info["zeta"], f, goal)
-        obs = observation(self.mode, s.tcp_pos, info["prev_tcp"], info["theta"], info["prev_theta"], info["zeta"],
-                          f, goal)
+        f = sim.features(self.model, s) if self.physical else None
+        metric, max_e, mean_e = self.errors(info["theta"], info["zeta"], f, goal)
+        obs = self.observe(s.tcp_pos, info["prev_tcp"], info["theta"], info["prev_theta"], info["zeta"], f, goal)
         done = metric < self.delta
         f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
         metrics = {"max_error": f32(max_e), "mean_error": f32(mean_e), "success": f32(done),
@@ -238,48 +327,116 @@ class Env:
                         steps=jnp.asarray(steps, jnp.int32))
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class PositionEnv(Env):
+    """Agent_p (MultiAC6's position agent): moves the TCP, the gripper held at the goal's orientation zeta, which
+    every episode starts in (MultiAC6*; MultiAC6 starts it at Agent_o's angles, ``reset_to(theta=...)``)."""
+
+    MODE: ClassVar[str] = "position"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ACEnv(Env):
+    """The single-agent baselines: AC3 moves the TCP; with ``rotate`` (AC6) the action also turns the gripper
+    (``ACTION_SCALE`` rad per unit, each angle within +-``THETA_LIMIT``). Episodes start pointing down.
+
+    The default pose box is the union of all orientations' boxes (which cuts no goal out: the paper compares them
+    on the MultiAC6 goal sets), or the authors' zeta = 0 box (``flat``) when every goal has zeta = 0."""
+
+    rotate: bool = False
+
+    @property
+    def mode(self) -> str:
+        return "ac6" if self.rotate else "ac3"
+
+    @property
+    def action_size(self) -> int:
+        return 6 if self.rotate else 3
+
+    @property
+    def observation_size(self) -> int:
+        return 36 if self.rotate else 30
+
+    @classmethod
+    def default_box(cls, zetas: np.ndarray) -> str:
+        return "union" if np.any(zetas != 0) else "flat"
+
+    @classmethod
+    def start_zetas_of(cls, zetas: np.ndarray) -> np.ndarray:
+        return np.zeros_like(zetas)
+
+    def start_theta(self, zeta: jax.Array) -> jax.Array:
+        return jnp.zeros(3)
+
+    def command(self, tcp_pos, theta, action, start_index):
+        target, theta = super().command(tcp_pos, theta, action, start_index)
+        if self.rotate:
+            theta = jnp.clip(theta + ACTION_SCALE * action[3:], -THETA_LIMIT, THETA_LIMIT)
+        return target, theta
+
+    def observe(self, tcp_pos, prev_tcp, theta, prev_theta, zeta, features, goal):
+        """AC3 (30,) as :class:`PositionEnv`; AC6 (36,): [tcp, theta, tcp velocity, theta velocity, features,
+        goal]."""
+        if not self.rotate:
+            return super().observe(tcp_pos, prev_tcp, theta, prev_theta, zeta, features, goal)
+        return _f32_concat(tcp_pos, theta, tcp_pos - prev_tcp, theta - prev_theta, features.reshape(-1),
+                           goal.reshape(-1))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OrientationEnv(Env):
+    """Agent_o (MultiAC6's orientation agent): no bar physics; the action turns the gripper's angles by
+    ``ACTION_SCALE`` rad per unit (within +-``THETA_LIMIT``), or, ``one_shot`` (the authors' code), is the
+    angles themselves, in [-1, 1] rad. Success: the RMSE to the goal's zeta under 3 degrees."""
+
+    MODE: ClassVar[str] = "orientation"
+    OBSERVATION_SIZE: ClassVar[int] = 18
+    PHYSICAL: ClassVar[bool] = False
+    DELTA: ClassVar[float] = ORIENTATION_DELTA
+    EPISODE_LENGTH: ClassVar[int] = 100
+
+    one_shot: bool = False
+
+    @classmethod
+    def start_states_of(cls, model: SceneModel, zetas: np.ndarray) -> sim.SimState:
+        return jax.vmap(lambda _: sim.init(model))(jnp.arange(len(zetas)))
+
+    def start_theta(self, zeta: jax.Array) -> jax.Array:
+        return jnp.zeros(3)
+
+    def _step(self, state: EnvState, action: jax.Array) -> EnvState:
+        action, info = self._begin(state, action)
+        info["theta"] = action if self.one_shot else jnp.clip(info["theta"] + ACTION_SCALE * action,
+                                                              -THETA_LIMIT, THETA_LIMIT)
+        no = jnp.zeros((), bool)
+        return self._finish(state.sim, info, state.steps + 1, rejected=no, diverged=no)
+
+    def step_batch(self, states: EnvState, actions: jax.Array, chunk: int = 64, mesh=None) -> EnvState:
+        """``jax.vmap(env.step)``: no bar to settle."""
+        return jax.vmap(self.step)(states, actions)
+
+    def observe(self, tcp_pos, prev_tcp, theta, prev_theta, zeta, features, goal):
+        """(18,): [theta, zeta, goal]."""
+        return _f32_concat(theta, zeta, goal.reshape(-1))
+
+    def errors(self, theta, zeta, features, goal):
+        """All three are the RMSE between theta (3,) and zeta (3,), rad."""
+        err = jnp.sqrt(jnp.mean((theta - zeta) ** 2))
+        return err, err, err
+
+
+#: The task classes by name (what :func:`make` and the checkpoints call them).
+TASKS = {"position": PositionEnv, "orientation": OrientationEnv, "ac3": ACEnv, "ac6": ACEnv}
+
+
+def _f32_concat(*parts) -> jax.Array:
+    return jnp.asarray(jnp.concatenate([jnp.asarray(p, jnp.float64) for p in parts]), jnp.float32)
+
+
 def clean_action(action: jax.Array) -> jax.Array:
     """An action as the environments apply it: float64, non-finite entries zeroed, clipped to [-1, 1]."""
     action = jnp.asarray(action, jnp.float64)
     return jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
-
-
-def observation(mode: str, tcp_pos: jax.Array, prev_tcp: jax.Array, theta: jax.Array, prev_theta: jax.Array,
-                zeta: jax.Array, features: jax.Array | None, goal: jax.Array) -> jax.Array:
-    """The observation of ``mode`` (float32), the one function the environments and the MuJoCo-backend
-    evaluation build it with.
-
-    Args:
-      tcp_pos, prev_tcp: (3,) TCP position now and before the last step, m (their difference is the velocity).
-      theta, prev_theta: (3,) gripper angles now and before the last step, rad.  zeta: (3,) the goal's, rad.
-      features: (4, 3) the bar's feature points, m (unused, may be None, in ``orientation`` mode).
-      goal: (4, 3) the goal's feature points, m.
-    Returns:
-      ``orientation`` (18,) [theta, zeta, goal]; ``position`` / ``ac3`` (30,) [tcp, tcp velocity, features,
-      goal]; ``ac6`` (36,) [tcp, theta, tcp velocity, theta velocity, features, goal].
-    """
-    if mode == "orientation":
-        parts = [theta, zeta, goal.reshape(-1)]
-    else:
-        vel = tcp_pos - prev_tcp
-        parts = [tcp_pos, vel, features.reshape(-1), goal.reshape(-1)]
-        if mode == "ac6":
-            parts = [tcp_pos, theta, vel, theta - prev_theta, features.reshape(-1), goal.reshape(-1)]
-    return jnp.asarray(jnp.concatenate([jnp.asarray(p, jnp.float64) for p in parts]), jnp.float32)
-
-
-def goal_errors(mode: str, reward: str, theta: jax.Array, zeta: jax.Array, features: jax.Array | None,
-                goal: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(metric, max error, mean error) (), the success metric (``-reward``) and the errors of an episode's state.
-
-    Orientation mode: all three are the RMSE between theta (3,) and zeta (3,), rad. Otherwise: the reward's
-    metric (:mod:`mjx_dlo.rewards`) and the largest / mean distance between features (4, 3) and goal (4, 3), m.
-    """
-    if mode == "orientation":
-        err = jnp.sqrt(jnp.mean((theta - zeta) ** 2))
-        return err, err, err
-    d = rewards.distances(features, goal)
-    return rewards.metric(reward, features, goal), jnp.max(d), jnp.mean(d)
 
 
 def check_action(env: Env, action) -> np.ndarray:
@@ -307,72 +464,23 @@ def make(
     progress: bool = True,
     box: str | None = None,
 ) -> Env:
-    """Build an environment.
+    """An environment by name (the registry face of the task classes, :data:`TASKS`).
 
     Args:
-      mode: ``position`` (Agent_p: gripper oriented to the goal's zeta at reset, MultiAC6*), ``orientation``
-        (Agent_o, no bar physics), ``ac3``, ``ac6`` (start pointing down).
-      reward: ``max`` (default), ``mean``, ``sum`` or ``dtw`` (:mod:`mjx_dlo.rewards`).
-      goals: a set name (default ``seen``), a file path, or a :class:`GoalSet`.
-      delta: success threshold (default 0.05 m; 3 degrees in orientation mode).
-      episode_length: control steps per episode (default 300; 100 in orientation mode).
-      one_shot: orientation mode only: the authors' variant, gripper angles = action (rad).
+      mode: ``position`` (:class:`PositionEnv`), ``orientation`` (:class:`OrientationEnv`), ``ac3`` or ``ac6``
+        (:class:`ACEnv`, ``rotate`` for ac6).
+      reward, delta, episode_length, box: as :meth:`Env.build`.
+      goals: a set name (default ``seen``), a file path, or a :class:`GoalSet` (:func:`mjx_dlo.goals.resolve`).
+      one_shot: orientation only: the authors' variant, gripper angles = action (rad).
       model: the scene (default ``sim.load()``).
-      seed, n_per_zeta, goal_folder: goal generation settings when ``goals`` is a set name.
-      box: where commands are clipped (:data:`mjx_dlo.boxes.BOX_RULES`). Default: the goal's orientation's box
-        (``zeta``) for position and orientation; for ac3 / ac6, which start pointing down, ``union`` (the union
-        of all pose boxes, which cuts no goal out: the paper compares them on the MultiAC6 goal sets), or
-        ``flat`` (the authors' zeta = 0 box) when every goal has zeta = 0.
+      seed, n_per_zeta, goal_folder, progress: goal generation settings when ``goals`` is a set name.
     """
-    if mode not in MODES:
+    if mode not in TASKS:
         raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
+    if one_shot and mode != "orientation":
+        raise ValueError(f"one_shot is an option of the orientation agent, not of {mode!r}")
     rewards.check(reward)
     model = model if model is not None else sim.load()
-    if goals is None:
-        goals = "seen"
-    if isinstance(goals, str) and goals in goals_lib.SETS:
-        gs = goals_lib.load_or_generate(model, goals, seed=seed, n_per_zeta=n_per_zeta, folder=goal_folder,
-                                        progress=progress)
-    elif isinstance(goals, (str, Path)):
-        if isinstance(goals, str) and not goals.endswith(".npz") and not Path(goals).exists():
-            raise ValueError(f"unknown goal set {goals!r}: not a set name ({sorted(goals_lib.SETS)}) nor a file")
-        gs = goals_lib.load(goals, model)
-    elif isinstance(goals, GoalSet):
-        gs = goals
-    else:
-        raise TypeError(f"goals must be a set name, a path or a GoalSet, got {type(goals).__name__}")
-    zetas = np.asarray(gs.zeta)
-    for z in np.unique(np.round(zetas, 6), axis=0):
-        boxes.pose_box(z)  # raises for an orientation without a workspace box
-    ac = mode in ("ac3", "ac6")
-    if box is None:
-        box = ("union" if np.any(zetas != 0) else "flat") if ac else "zeta"
-    if box not in boxes.BOX_RULES:
-        raise ValueError(f"unknown pose-box rule {box!r}; choose from {boxes.BOX_RULES}")
-    if ac:
-        zetas = np.zeros_like(zetas)
-    uniq, start_index = np.unique(np.round(zetas, 6), axis=0, return_inverse=True)
-    if box == "zeta":
-        pose_box = boxes.pose_boxes(uniq)
-    else:
-        pose_box = np.repeat((boxes.UNION_POSE_BOX if box == "union" else boxes.FLAT_POSE_BOX)[None], len(uniq), 0)
-    if mode == "orientation":
-        starts = jax.vmap(lambda _: sim.init(model))(jnp.arange(len(uniq)))
-    else:
-        starts = goals_lib.start_states(model, uniq)
-        if bool(jnp.any(starts.rejected)):
-            raise ValueError(f"the arm cannot turn the gripper to zeta = {uniq[np.asarray(starts.rejected)]}")
-    return Env(
-        mode=mode,
-        reward=reward,
-        delta=float(delta if delta is not None else (ORIENTATION_DELTA if mode == "orientation" else 0.05)),
-        episode_length=int(episode_length or (100 if mode == "orientation" else 300)),
-        one_shot=bool(one_shot),
-        model=model,
-        goals=gs,
-        starts=starts,
-        start_index=np.asarray(start_index, np.int32).reshape(-1),
-        start_zetas=np.asarray(uniq),
-        box=box,
-        pose_box=np.asarray(pose_box, np.float64),
-    )
+    gs = goals_lib.resolve(model, goals, seed=seed, n_per_zeta=n_per_zeta, folder=goal_folder, progress=progress)
+    task = {"one_shot": bool(one_shot)} if mode == "orientation" else {"rotate": True} if mode == "ac6" else {}
+    return TASKS[mode].build(gs, model, reward=reward, delta=delta, episode_length=episode_length, box=box, **task)

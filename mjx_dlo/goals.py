@@ -381,6 +381,26 @@ def load_or_generate(
     return goals
 
 
+def resolve(
+    model: SceneModel, goals: str | Path | GoalSet | None, *, seed: int = 0, n_per_zeta: int = 125,
+    folder: str | Path | None = None, progress: bool = True,
+) -> GoalSet:
+    """A goal set from what a user names: a set name of :data:`SETS` (default ``seen``; shipped, cached or
+    generated: :func:`load_or_generate`), an ``.npz`` file made on ``model`` (:func:`load`), or a
+    :class:`GoalSet` (returned as it is)."""
+    if goals is None:
+        goals = "seen"
+    if isinstance(goals, GoalSet):
+        return goals
+    if isinstance(goals, str) and goals in SETS:
+        return load_or_generate(model, goals, seed=seed, n_per_zeta=n_per_zeta, folder=folder, progress=progress)
+    if isinstance(goals, (str, Path)):
+        if isinstance(goals, str) and not goals.endswith(".npz") and not Path(goals).exists():
+            raise ValueError(f"unknown goal set {goals!r}: not a set name ({sorted(SETS)}) nor a file")
+        return load(goals, model)
+    raise TypeError(f"goals must be a set name, a path or a GoalSet, got {type(goals).__name__}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.goals", description="Generate goal-shape sets.")
     sub = ap.add_subparsers(dest="cmd", required=True)

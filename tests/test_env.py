@@ -56,6 +56,26 @@ def test_sizes_and_dtypes(envs, mode, obs, act):
     assert np.all(np.isfinite(np.asarray(s.obs)))
 
 
+def test_task_classes_from_a_callers_goal_set(model, seen, envs):
+    """One class per task, built from the caller's GoalSet: the same environment as the registry's make(name),
+    state for state, and the registry's names, sizes and errors."""
+    built = mjx_dlo.PositionEnv.build(seen, model)
+    made = envs["position"]
+    same = lambda p, q: jax.tree.all(jax.tree.map(lambda x, y: bool(jnp.array_equal(x, y)), p, q))  # noqa: E731
+    a, b = built.reset_to(3), made.reset_to(3)
+    action = jnp.array([0.3, -1.0, 0.2])
+    assert same(a, b) and same(built.step(a, action), made.step(b, action))
+    for mode, cls in env_lib.TASKS.items():
+        env = envs[mode]
+        assert type(env) is cls and env.mode == mode and env.physical == (mode != "orientation")
+    assert envs["ac6"].rotate and not envs["ac3"].rotate and envs["ac3"].box == "flat"
+    assert mjx_dlo.ACEnv.build(seen, model).box == "union"  # goals of every orientation: no goal cut out
+    with pytest.raises(TypeError, match="GoalSet"):
+        mjx_dlo.PositionEnv.build("seen", model)
+    with pytest.raises(ValueError, match="one_shot"):
+        mjx_dlo.make("position", goals=seen, model=model, one_shot=True)
+
+
 @pytest.mark.parametrize("name", rewards.NAMES)
 def test_reward_equals_metric_from_feature_points(model, seen, name):
     env = mjx_dlo.make("position", goals=seen, model=model, reward=name)

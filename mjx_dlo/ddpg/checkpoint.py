@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import shutil
 import uuid
 from pathlib import Path
@@ -188,6 +189,17 @@ def _check_layout(target, on_disk, where: str) -> None:
         if (ws, wd) != (gs, gd):
             raise CheckpointError(f"{where} does not match this training setup: {k} has shape {gs} {gd}, "
                                   f"expected {ws} {wd}")
+
+
+class _ItemMetadataNotice(logging.Filter):
+    """Drops orbax's warning that an item folder has no ``_CHECKPOINT_METADATA``: a CheckpointManager writes that
+    file once per step, not per item, so every item read alone would log it."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Metadata file does not exist")
+
+
+logging.getLogger("absl").addFilter(_ItemMetadataNotice())
 
 
 def _restore_item(path: Path, item: str, target, meta: dict):

@@ -149,7 +149,7 @@ def start_states(env, theta: np.ndarray):
     own starts (:func:`mjx_dlo.goals.start_states`), in batches of its size (:func:`mjx_dlo.goals.start_batch` of the
     orientations), so nothing new is compiled."""
     theta = np.asarray(theta, np.float64).reshape(-1, 3)
-    if env.mode == "orientation":
+    if not env.physical:
         return jax.tree.map(lambda a: jnp.repeat(a[:1], len(theta), 0), env.starts)
     size = goals_lib.start_batch(len(env.start_zetas))
     parts = []
@@ -169,7 +169,7 @@ def rollout_program(env, act, steps: int, chunk: int = 64):
     ``env.step_batch`` (Newton iterations packed into chunks of ``chunk``, :func:`mjx_dlo.sim.move_tcp_batch`).
     What is recorded is described in :class:`Episodes`; ``stop`` (B,) is the step each episode stopped at.
     """
-    physical = env.mode != "orientation" and hasattr(env, "step_batch")
+    physical = getattr(env, "physical", False) and hasattr(env, "step_batch")
 
     def step_all(states, actions):
         return env.step_batch(states, actions, chunk=chunk) if physical else jax.vmap(env.step)(states, actions)
@@ -284,7 +284,7 @@ def run_episodes(
             bar.update(take)
     cat = {k: np.concatenate(v) for k, v in out.items()}
     zeta = np.asarray(env.goals.zeta)[indices]
-    ze = zeta_norm(cat["theta"][:, 0], zeta) if env.mode != "orientation" else None
+    ze = zeta_norm(cat["theta"][:, 0], zeta) if env.physical else None
     return Episodes(goal_index=indices, metric=cat["metric"], max_error=cat["max_error"], theta=cat["theta"],
                     rejected=cat["rejected"], diverged=cat["diverged"],
                     states=states, zeta_error=ze)

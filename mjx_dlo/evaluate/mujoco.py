@@ -1,8 +1,8 @@
 """The evaluation with MuJoCo's C engine stepping the bar (sim-to-sim transfer of JAX-trained policies).
 
-The episode is the environment's own: the observation (:func:`mjx_dlo.env.observation`), the command an action
-makes (:meth:`mjx_dlo.env.Env.command`), the success metric and errors (:func:`mjx_dlo.env.goal_errors`) are
-the functions :class:`mjx_dlo.env.Env` uses; only the control step is MuJoCo's
+The episode is the environment's own: the observation (:meth:`mjx_dlo.env.Env.observe`), the command an action
+makes (:meth:`mjx_dlo.env.Env.command`), the success metric and errors (:meth:`mjx_dlo.env.Env.errors`) are
+the methods the environment's own step uses; only the control step is MuJoCo's
 (:meth:`mjx_dlo.mujoco_backend.MujocoBackend.move_tcp_batch`: the arm follows the joint path, the bar settles
 dynamically until still). Episode starts are made on MuJoCo too: the arm at home, the gripper turned to the
 start angles (the goal's zeta, or Agent_o's output), the bar settled.
@@ -25,13 +25,12 @@ def _helpers(env) -> dict:
 
 
 def _make_helpers(env) -> dict:
-    model, mode, reward = env.model, env.mode, env.reward
+    model = env.model
     return {
         "features": jax.jit(jax.vmap(lambda x: scene.feature_points(model, x))),
         "tcp": jax.jit(jax.vmap(lambda q: robot.tcp_pose(model.arm, q)[0])),
-        "observe": jax.jit(jax.vmap(lambda p, pp, th, pth, z, f, g: env_lib.observation(mode, p, pp, th, pth, z, f,
-                                                                                        g))),
-        "errors": jax.jit(jax.vmap(lambda th, z, f, g: env_lib.goal_errors(mode, reward, th, z, f, g))),
+        "observe": jax.jit(jax.vmap(env.observe)),
+        "errors": jax.jit(jax.vmap(env.errors)),
         "command": jax.jit(jax.vmap(lambda p, th, a, si: env.command(p, th, env_lib.clean_action(a), si))),
         "quat": jax.jit(jax.vmap(boxes.tcp_quat)),
     }
@@ -73,7 +72,7 @@ def run_episodes_mujoco(
     """
     from tqdm import tqdm
 
-    if env.mode == "orientation":
+    if not env.physical:
         raise ValueError("the orientation agent has no bar physics: evaluate it with the JAX backend")
     h = _helpers(env)
     actj = jax.jit(act)
