@@ -75,6 +75,8 @@ class Env:
       model: the scene.  goals: the goal set.  starts: the episode start states, one per orientation.
       start_index: (N,) each goal's start state.  start_zetas: (S, 2) the start states' orientations, rad.
       box: the pose-box rule (:data:`mjx_dlo.boxes.BOX_RULES`).  pose_box: (S, 2, 3) each start's pose box, m.
+      backend: the engine that settles the bar: None for the JAX engine, or MuJoCo's C engine
+        (:meth:`on` a :class:`mjx_dlo.mujoco_backend.MujocoBackend`).
     """
 
     #: The task's name (:data:`MODES`), its action and observation sizes, and whether the bar moves.
@@ -96,6 +98,7 @@ class Env:
     start_zetas: np.ndarray
     box: str
     pose_box: np.ndarray
+    backend: object = None
     #: Compiled programs of this environment (eager :meth:`reset` / :meth:`step`, the evaluation's rollouts),
     #: built on first use and freed with it.
     programs: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
@@ -162,6 +165,32 @@ class Env:
             raise ValueError(f"the arm cannot turn the gripper to zeta = {zetas[np.asarray(starts.rejected)]}")
         return starts
 
+    def on(self, backend) -> Env:
+        """This environment with its bars settled by ``backend`` (a :class:`mjx_dlo.mujoco_backend.MujocoBackend`
+        on the same scene; None: the JAX engine): the same episodes, observations, rewards and rollouts, only the
+        control step's engine differs (its :meth:`~mjx_dlo.mujoco_backend.MujocoBackend.step_states`). The
+        episode starts are made on that engine too."""
+        if not self.physical:
+            raise ValueError(f"the {self.mode} agent has no bar physics: it has no engine to choose")
+        if backend is not None and backend.model.scene_hash != self.model.scene_hash:
+            raise ValueError("the backend steps another scene than this environment's")
+        env = dataclasses.replace(self, backend=backend)
+        zetas = np.concatenate([self.start_zetas, np.zeros((len(self.start_zetas), 1))], axis=1)
+        theta = np.asarray(jax.vmap(env.start_theta)(jnp.asarray(zetas)))
+        return dataclasses.replace(env, starts=env.settled_starts(theta))
+
+    def settled_starts(self, theta: np.ndarray) -> sim.SimState:
+        """Episode starts (batched, n) for gripper angles ``theta`` (n, 3) rad: the arm at home with the gripper
+        turned to them, settled on this environment's engine (equal angles settle once)."""
+        theta = np.asarray(theta, np.float64).reshape(-1, 3)
+        if self.backend is None:
+            return goals_lib.start_states(self.model, theta)
+        uniq, inv = np.unique(np.round(theta, 9), axis=0, return_inverse=True)
+        home = jax.vmap(lambda _: sim.init(self.model))(jnp.arange(len(uniq)))
+        quats = jax.vmap(boxes.tcp_quat)(jnp.asarray(uniq))
+        made = self.compiled(("starts",), lambda: jax.jit(self.backend.step_states))(home, home.tcp_pos, quats)
+        return jax.tree.map(lambda a: a[np.asarray(inv).reshape(-1)], made)
+
     def compiled(self, key, make):
         """The program ``make()`` built once per ``key`` for this environment."""
         if key not in self.programs:
@@ -220,7 +249,12 @@ class Env:
         if start is not None and self.physical:
             s = start
         elif theta is not None and self.physical:
-            s = goals_lib.start_state(self.model, jnp.asarray(theta, jnp.float64).reshape(3))
+            th = jnp.asarray(theta, jnp.float64).reshape(3)
+            if self.backend is None:
+                s = goals_lib.start_state(self.model, th)
+            else:
+                home = jax.tree.map(lambda a: a[None], sim.init(self.model))
+                s = jax.tree.map(lambda a: a[0], self.backend.step_states(home, home.tcp_pos, boxes.tcp_quat(th)[None]))
         else:
             s = jax.tree.map(lambda a: a[si], self.starts)
         theta = self.start_theta(zeta) if theta is None else theta
@@ -242,7 +276,11 @@ class Env:
 
     def _step(self, state: EnvState, action: jax.Array) -> EnvState:
         info, target, quat = self._command_of(state, action)
-        return self._settled(state, info, sim.move_tcp(self.model, state.sim, target, quat))
+        if self.backend is None:
+            return self._settled(state, info, sim.move_tcp(self.model, state.sim, target, quat))
+        one = lambda a: a[None]  # noqa: E731
+        new = self.backend.step_states(jax.tree.map(one, state.sim), one(target), one(quat))
+        return self._settled(state, info, jax.tree.map(lambda a: a[0], new))
 
     def step_batch(self, states: EnvState, actions: jax.Array, chunk: int = 64, mesh=None) -> EnvState:
         """:meth:`step` for a batch (leading axis of ``states``, ``actions`` (n, action_size)).
@@ -250,10 +288,14 @@ class Env:
         Equal to ``jax.vmap(env.step)``, but the bars settle in :func:`mjx_dlo.sim.move_tcp_batch`, which
         packs the Newton iterations of the environments still settling into chunks of ``chunk``: on a CPU
         the batch then costs about its total iterations instead of its size times its slowest member's.
-        ``mesh``: a 1-D device mesh to split the settles over (each device packs its own share).
+        ``mesh``: a 1-D device mesh to split the settles over (each device packs its own share). With a
+        MuJoCo :attr:`backend`, its threads settle the batch instead (``chunk`` and ``mesh`` unused).
         """
         infos, targets, quats = jax.vmap(self._command_of)(states, actions)
-        new = sim.move_tcp_batch(self.model, states.sim, targets, quats, chunk=chunk, mesh=mesh)
+        if self.backend is None:
+            new = sim.move_tcp_batch(self.model, states.sim, targets, quats, chunk=chunk, mesh=mesh)
+        else:
+            new = self.backend.step_states(states.sim, targets, quats)
         return jax.vmap(self._settled)(states, infos, new)
 
     def _command_of(self, state: EnvState, action: jax.Array) -> tuple[dict, jax.Array, jax.Array]:
@@ -285,8 +327,7 @@ class Env:
         ``tcp_pos`` (3,) m, ``theta`` (3,) rad: the current TCP position and gripper angles; ``action``
         (action_size,) in [-1, 1] (see :func:`clean_action`); ``start_index`` () the episode's orientation.
         The target moves ``ACTION_SCALE * action[:3]`` and is clipped to the episode's pose box; the angles
-        stay (:class:`ACEnv` with ``rotate`` turns them too). Shared by :meth:`step` and the MuJoCo-backend
-        evaluation (:mod:`mjx_dlo.evaluate.mujoco`).
+        stay (:class:`ACEnv` with ``rotate`` turns them too).
         """
         box = jnp.asarray(self.pose_box)[start_index]
         return jnp.clip(tcp_pos + ACTION_SCALE * action[:3], box[0], box[1]), theta
@@ -294,8 +335,7 @@ class Env:
     # ------------------------------------------------------------------ observation, reward
     def observe(self, tcp_pos: jax.Array, prev_tcp: jax.Array, theta: jax.Array, prev_theta: jax.Array,
                 zeta: jax.Array, features: jax.Array | None, goal: jax.Array) -> jax.Array:
-        """The observation (observation_size,) float32, the one function the environment and the MuJoCo-backend
-        evaluation build it with.
+        """The observation (observation_size,) float32.
 
         Args:
           tcp_pos, prev_tcp: (3,) TCP position now and before the last step, m (their difference is the velocity).

@@ -26,6 +26,7 @@ import numpy as np
 
 from mjx_dlo import options, robot, scene, simstate
 from mjx_dlo.scene import SceneModel
+from mjx_dlo.transforms import mat_to_quat
 
 #: Armature given to the arm's joints so that the bar's reaction cannot move the (kinematic) arm, kg m^2.
 ARM_ARMATURE = 1e9
@@ -77,6 +78,15 @@ def to_mujoco(model: SceneModel, x: np.ndarray, v: np.ndarray, q: np.ndarray) ->
     qvel[dofs[free]] = np.asarray(v)[free]  # slide joints: qpos address == dof address here
     qpos[list(model.arm.qpos_adr)] = q
     return qpos, qvel
+
+
+def _vertex_velocities(model: SceneModel, qvel: np.ndarray) -> np.ndarray:
+    """JAX-ordered vertex velocities (nvert, 3) of ``qvel`` (0 for the pinned and held vertices)."""
+    dofs = vertex_dofs(model)
+    free = dofs[:, 0] >= 0
+    v = np.zeros(dofs.shape)
+    v[free] = np.asarray(qvel)[dofs[free]]
+    return v
 
 
 def vertex_positions(model: SceneModel, d: mujoco.MjData) -> np.ndarray:
@@ -137,9 +147,8 @@ class MujocoBackend:
         self._local = threading.local()
         self._threads = threads or os.cpu_count() or 1
         self._ik = jax.jit(lambda q, p, r: robot.ik(model.arm, q, p, r))
-        self._nsub = jax.jit(
-            lambda q0, q1: simstate.joint_path_substeps(model, q0, q1, max_substep, max_subrot, max_substeps)
-        )
+        self._path = (max_substep, max_subrot, max_substeps)
+        self._nsub = jax.jit(lambda q0, q1: simstate.joint_path_substeps(model, q0, q1, *self._path))
 
     # ------------------------------------------------------------------ state
     def _data(self) -> mujoco.MjData:
@@ -212,23 +221,76 @@ class MujocoBackend:
         res, n = self.joint_path(q0, pos, quat)
         if not bool(res.ok):
             return dataclasses.replace(state, rejected=True, reason=int(res.reason), steps=0)
-        q1 = np.asarray(res.q)
         d.qpos[:], d.qvel[:] = state.qpos, state.qvel
         warn0 = _warnings(d)
+        steps = self._follow(d, q0, np.asarray(res.q), n)
+        settled = self.max_speed(d.qvel) < self.settle_tol
+        finite = bool(np.all(np.isfinite(d.qpos)))
+        if not finite:
+            return dataclasses.replace(state, rejected=True, reason=len(robot.REASONS), steps=steps, settled=False)
+        return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=settled, warnings=_warnings(d) - warn0)
+
+    def _follow(self, d: mujoco.MjData, q0: np.ndarray, q1: np.ndarray, n: int) -> int:
+        """Step ``d`` with the arm following the straight joint path q0 -> q1 in ``n`` mj_steps, then settle it:
+        the mj_step count."""
         h = self.m.opt.timestep
-        q_prev = q0.copy()
+        q_prev = np.array(q0, np.float64)
         for k in range(1, n + 1):
             qk = q0 + k / n * (q1 - q0)
             d.qpos[self.arm_qpos], d.qvel[self.arm_dofs] = q_prev, (qk - q_prev) / h
             mujoco.mj_step(self.m, d)
             d.qpos[self.arm_qpos], d.qvel[self.arm_dofs] = qk, 0.0
             q_prev = qk
-        steps = n + self._settle(d)
-        settled = self.max_speed(d.qvel) < self.settle_tol
-        finite = bool(np.all(np.isfinite(d.qpos)))
-        if not finite:
-            return dataclasses.replace(state, rejected=True, reason=len(robot.REASONS), steps=steps, settled=False)
-        return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=settled, warnings=_warnings(d) - warn0)
+        return n + self._settle(d)
+
+    # ------------------------------------------------------------------ the same step on SimState (jit-able)
+    def step_states(self, states: simstate.SimState, pos: jax.Array, quat: jax.Array) -> simstate.SimState:
+        """:func:`mjx_dlo.sim.move_tcp_batch` on MuJoCo's C engine: the control step of a batch of JAX
+        :class:`~mjx_dlo.sim.SimState` (leading axis; ``pos`` (n, 3) m, ``quat`` (n, 4) wxyz), traceable, so an
+        environment steps its bars on either engine inside one jitted rollout (``Env.on(backend)``).
+
+        The IK and the path's sub-steps are JAX's (as in :meth:`move_tcp`); the arm's path and the settle run
+        on this engine's threads through ``jax.pure_callback`` (the bar's positions and velocities go in and
+        out as ``SimState.x`` / ``v``; MuJoCo's solver warm start is not carried). A command the arm cannot
+        follow keeps the state (``rejected`` with the IK's reason); a bar that becomes non-finite keeps it too
+        and is flagged ``diverged``. ``iterations`` counts mj_steps; ``residual`` is not measured (0)."""
+        arm = self.model.arm
+        res = jax.vmap(lambda q, p, r: robot.ik(arm, q, p, r))(states.q, pos, quat)
+        n = jax.vmap(lambda q0, q1: simstate.joint_path_substeps(self.model, q0, q1, *self._path))(states.q, res.q)
+        n = jnp.where(res.ok, n, 0).astype(jnp.int32)
+        b = states.x.shape[0]
+        shapes = (jax.ShapeDtypeStruct(states.x.shape, jnp.float64), jax.ShapeDtypeStruct(states.v.shape, jnp.float64),
+                  jax.ShapeDtypeStruct((b,), jnp.int32), jax.ShapeDtypeStruct((b,), jnp.bool_))
+        x, v, steps, finite = jax.pure_callback(self._follow_batch, shapes, states.x, states.v, states.q, res.q, n,
+                                                vmap_method="sequential")
+        applied = res.ok & finite
+        keep = lambda new, old: jnp.where(applied.reshape((b,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
+        q = keep(res.q, states.q)
+        tcp_pos, tcp_rot = jax.vmap(lambda qq: robot.tcp_pose(arm, qq))(q)
+        return simstate.SimState(
+            x=keep(x, states.x), v=keep(v, states.v), q=q, tcp_pos=tcp_pos,
+            tcp_quat=jax.vmap(mat_to_quat)(tcp_rot), rejected=~applied,
+            reason=jnp.where(res.ok, jnp.where(applied, 0, len(robot.REASONS)), res.reason).astype(jnp.int32),
+            diverged=res.ok & ~finite, iterations=steps, residual=jnp.zeros(b, jnp.float64))
+
+    def _follow_batch(self, x, v, q0, q1, n):
+        """The callback of :meth:`step_states` (numpy): each environment's path and settle, on the threads."""
+        x, v, q0, q1, n = (np.asarray(a) for a in (x, v, q0, q1, n))
+
+        def one(i):
+            if n[i] == 0:
+                return x[i], v[i], 0, True
+            d = self._data()
+            d.qpos[:], d.qvel[:] = to_mujoco(self.model, x[i], v[i], q0[i])
+            steps = self._follow(d, q0[i], q1[i], int(n[i]))
+            if not np.all(np.isfinite(d.qpos)):
+                return x[i], v[i], steps, False
+            return vertex_positions(self.model, d), _vertex_velocities(self.model, d.qvel), steps, True
+
+        with cf.ThreadPoolExecutor(self._threads) as pool:
+            out = list(pool.map(one, range(len(n))))
+        return (np.stack([o[0] for o in out]).astype(np.float64), np.stack([o[1] for o in out]).astype(np.float64),
+                np.asarray([o[2] for o in out], np.int32), np.asarray([o[3] for o in out], np.bool_))
 
     def move_tcp_batch(self, states: list[MjState], pos, quat) -> list[MjState]:
         """:meth:`move_tcp` for many environments at once, on ``threads`` threads. pos (n, 3), quat (n, 4)."""

@@ -344,6 +344,29 @@ def test_mujoco_backend_joint_path_and_speed(model):
     assert ref.max_speed(qvel[1]).shape == ()
 
 
+def test_mujoco_step_states_is_its_move_tcp(model):
+    """MujocoBackend.step_states (JAX SimStates in and out, through a callback inside jit: what an environment
+    ``env.on(backend)`` steps) takes the same control step as the backend's numpy move_tcp, twice in a row from the
+    same start; an unreachable command keeps the state, with the IK's reason."""
+    ref = sim.MujocoBackend(model, timestep=0.5)
+    step = jax.jit(ref.step_states)
+    targets = [np.array([0.52, 0.05, 0.48]), np.array([0.5, 0.08, 0.45])]
+    quats = [down_quat(0.1, -0.1), down_quat(-0.05, 0.0)]
+    states, mj = batch(sim.init(model), 2), ref.init()
+    for target, quat in zip(targets, quats, strict=True):
+        pos = jnp.asarray(np.stack([target, [2.0, 0.0, 0.5]]))
+        before = states
+        states = step(states, pos, jnp.asarray(np.stack([quat, quat])))
+        mj = ref.move_tcp(mj, target, quat)
+        assert not bool(states.rejected[0]) and not bool(states.diverged[0]) and int(states.iterations[0]) == mj.steps
+        np.testing.assert_allclose(np.asarray(states.x[0]), ref.positions(mj), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(states.q[0]), ref.arm_q(mj), rtol=0, atol=1e-12)
+        assert bool(states.rejected[1]) and sim.REASONS[int(states.reason[1])] == "position error"
+        np.testing.assert_array_equal(np.asarray(states.x[1]), np.asarray(before.x[1]))
+    np.testing.assert_allclose(np.asarray(sim.features(model, jax.tree.map(lambda a: a[0], states))),
+                               ref.features(mj), rtol=0, atol=1e-9)
+
+
 def test_bad_input():
     with pytest.raises(FileNotFoundError):
         sim.load(scene_path="/nonexistent.xml")

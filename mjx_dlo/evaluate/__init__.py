@@ -3,8 +3,8 @@
 Modules, one concern each:
 
 - :mod:`~mjx_dlo.evaluate.metrics`: SR, AE, sigma, ME from final errors and success flags (numpy); break on done.
-- :mod:`~mjx_dlo.evaluate.episodes`: run a deterministic agent once on every goal of a set (JAX engine).
-- :mod:`~mjx_dlo.evaluate.mujoco`: the same episodes with MuJoCo's C engine stepping the bar.
+- :mod:`~mjx_dlo.evaluate.episodes`: run a deterministic agent once on every goal of a set, one rollout loop
+  for either engine (``env.on(MujocoBackend(...))``: MuJoCo's C engine stepping the bar).
 - :mod:`~mjx_dlo.evaluate.agents`: AC3, AC6, MultiAC6 (Agent_o then Agent_p) and MultiAC6* on the test sets.
 - :mod:`~mjx_dlo.evaluate.robustness`: the paper's foam bars as scene variants.
 - :mod:`~mjx_dlo.evaluate.runs`: finding trained runs, and the ``train.py`` commands for missing ones.

@@ -128,6 +128,10 @@ class Suite:
             self._refs[timestep] = MujocoBackend(self.model, timestep=timestep)
         return self._refs[timestep]
 
+    def on_mujoco(self, env: env_lib.Env, timestep: float) -> env_lib.Env:
+        """``env`` with MuJoCo's C engine (timestep ``timestep``) settling its bars (``env.on``, kept with ``env``)."""
+        return env.compiled(("on mujoco", timestep), lambda: env.on(self.mujoco(timestep)))
+
 
 @dataclasses.dataclass(frozen=True)
 class Options:
@@ -169,11 +173,7 @@ def agent_o_angles(env_o: env_lib.Env, policy: Policy, indices, opts: Options) -
 
 def _run(env, policy: Policy, indices, opts: Options, suite: Suite, theta, keep, desc) -> Episodes:
     if opts.backend == "mujoco":
-        from mjx_dlo.evaluate.mujoco import run_episodes_mujoco
-
-        return run_episodes_mujoco(env, suite.mujoco(opts.mujoco_timestep), policy.networks.act, policy.params,
-                                   indices, steps=opts.steps, stop=opts.stop, theta=theta, batch=opts.batch,
-                                   progress=opts.progress, desc=desc)
+        env = suite.on_mujoco(env, opts.mujoco_timestep)
     return run_episodes(env, policy.networks.act, policy.params, indices, steps=opts.steps, stop=opts.stop,
                         theta=theta, batch=opts.batch, chunk=opts.chunk, keep=keep, progress=opts.progress, desc=desc)
 

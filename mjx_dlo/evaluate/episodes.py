@@ -1,4 +1,5 @@
-"""Run a deterministic agent once on every goal of a set, up to ``T`` control steps, on the JAX engine.
+"""Run a deterministic agent once on every goal of a set, up to ``T`` control steps, on the environment's engine
+(JAX's, or MuJoCo's C engine for an environment ``env.on(MujocoBackend(...))``): one rollout loop for both.
 
     ep = run_episodes(env, policy.networks.act, policy.params, np.arange(len(env.goals)), steps=30, stop=0.03)
     final, success, steps = ep.outcome(0.05)         # break on done at 5 cm (metrics.final_errors)
@@ -151,6 +152,8 @@ def start_states(env, theta: np.ndarray):
     theta = np.asarray(theta, np.float64).reshape(-1, 3)
     if not env.physical:
         return jax.tree.map(lambda a: jnp.repeat(a[:1], len(theta), 0), env.starts)
+    if env.backend is not None:  # MuJoCo's C engine: its own settle, on its threads
+        return env.settled_starts(theta)
     size = goals_lib.start_batch(len(env.start_zetas))
     parts = []
     for rows, take in _batches(len(theta), size):
