@@ -12,6 +12,7 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab                                   # 256 environments on 2 host devices, 2 s and 1 s
     python -m benchmarks.ab --batch 1024 --timesteps 2.0 --rounds 9
     python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
+    python -m benchmarks.ab --mesh 3x33 --batch 64 --timesteps 0.5 --rounds 3   # another mesh of the bar
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
 the other within each round, and gets its own ratio.
@@ -26,7 +27,16 @@ import time
 
 import numpy as np
 
-from benchmarks.common import DOWN, SETTLES, commands, env_mesh, host_devices_flag, xla_flags_with_host_devices
+from benchmarks.common import (
+    DOWN,
+    SETTLES,
+    check_mesh,
+    commands,
+    env_mesh,
+    host_devices_flag,
+    mesh_params,
+    xla_flags_with_host_devices,
+)
 
 #: Control steps per engine and round (a few seconds each on 2 cores).
 STEPS_PER_ROUND = 3
@@ -49,7 +59,7 @@ def steal_share(before: np.ndarray, after: np.ndarray) -> float:
 
 
 def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: list[float], rounds: int,
-                mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",)) -> dict:
+                mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",), mesh: str = "2x17") -> dict:
     """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
     JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices, once per named
     option set in ``settle``) for ``rounds`` rounds of ``steps`` control steps each, every engine continuing its
@@ -57,8 +67,9 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
 
     Returns a dict: per round, the control steps/s of every engine, the ratio of each JAX option set (over the
     fastest MuJoCo C timestep of that round), its mean Newton iterations and the steal share; and per option
-    set the median, smallest and largest ratio. The process must have been started with ``devices`` host
-    devices (``XLA_FLAGS``, see :func:`main`)."""
+    set the median, smallest and largest ratio. ``mesh``: the bar's mesh, ``NxL`` (N nodes along each side of
+    the section, L layers; :func:`benchmarks.common.mesh_params`), the same for both engines. The process must
+    have been started with ``devices`` host devices (``XLA_FLAGS``, see :func:`main`)."""
     import jax
     import jax.numpy as jnp
 
@@ -68,14 +79,14 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     if len(jax.devices()) < devices:
         raise SystemExit(f"{devices} host devices asked for, JAX has {len(jax.devices())}: set XLA_FLAGS="
                          f"{host_devices_flag(devices)} before JAX starts")
-    model = sim.load()
-    mesh, put = env_mesh(devices)
+    model = sim.load(**mesh_params(mesh))
+    dmesh, put = env_mesh(devices)
     walk = commands(batch, rounds * steps + 1)
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
     moves, states, compile_s = {}, {}, {}
     for name in settle:
         m = model.replace(opt=settles()[name])
-        moves[name] = jax.jit(lambda s, p, q, m=m: sim.move_tcp_batch(m, s, p, q, chunk=chunk, mesh=mesh))
+        moves[name] = jax.jit(lambda s, p, q, m=m: sim.move_tcp_batch(m, s, p, q, chunk=chunk, mesh=dmesh))
         state = put(jax.vmap(lambda _: sim.init(model))(jnp.arange(batch)))
         t0 = time.perf_counter()
         states[name] = jax.block_until_ready(moves[name](state, put(walk[0]), quat))  # compiles; untimed
@@ -116,9 +127,15 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
         ratios = np.array([row[f"jax {name}"]["ratio"] for row in out])
         summary[name] = {"ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
                          "ratio_max": float(ratios.max())}
-    return {"batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
+    return {"mesh": mesh, "batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
             "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s, "rounds": out,
-            "settle": {name: settles()[name].asdict() for name in settle}, "ratios": summary}
+            "settle": {name: changed(settles()[name]) for name in settle}, "ratios": summary}
+
+
+def changed(opt) -> dict:
+    """The fields of ``opt`` (a ``sim.Options``) that differ from the defaults."""
+    default = type(opt)().asdict()
+    return {k: v for k, v in opt.asdict().items() if v != default[k]}
 
 
 def table(res: dict) -> str:
@@ -136,7 +153,8 @@ def table(res: dict) -> str:
         lines.append(f"| {row['round']} | {' | '.join(cells)} | {100 * row['steal']:.0f}% |")
     lines.append("")
     for n, r in res["ratios"].items():
-        lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C, per round: median "
+        lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C on the {res['mesh']} "
+                     f"mesh, per round: median "
                      f"{r['ratio_median']:.1f}x (range {r['ratio_min']:.1f}-{r['ratio_max']:.1f}x over "
                      f"{len(res['rounds'])} rounds)")
     return "\n".join(lines)
@@ -154,6 +172,9 @@ def main() -> None:
     ap.add_argument("--mujoco-envs", type=int, default=16)
     ap.add_argument("--settle", nargs="+", default=["default"], choices=SETTLES,
                     help="named option sets of the JAX engine (benchmarks.common.settles), each with its ratio")
+    ap.add_argument("--mesh", default="2x17", type=check_mesh,
+                    help="the bar's mesh for both engines, NxL: N nodes along each side of the section, L layers "
+                         "(default 2x17, the paper's)")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
     if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1:
@@ -163,7 +184,7 @@ def main() -> None:
     if args.devices > 1:  # before JAX starts: one host device per thread
         os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
-                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle))
+                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle), args.mesh)
     print(table(res))
     if args.json:
         with open(args.json, "w") as f:

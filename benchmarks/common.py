@@ -52,6 +52,26 @@ def env_mesh(devices: int):
     return mesh, lambda a: jax.device_put(jax.tree.map(jnp.asarray, a), shard)
 
 
+def mesh_params(mesh: str) -> dict:
+    """``NxL`` -> the scene overrides of that bar mesh (``section_nodes=N, layers=L``; ``sim.load(**...)``)."""
+    n, layers = (int(v) for v in mesh.lower().split("x"))
+    return {"section_nodes": n, "layers": layers}
+
+
+def check_mesh(mesh: str) -> str:
+    """An argparse type: ``mesh`` if it reads as ``NxL`` with valid scene parameters, else an argparse error."""
+    import argparse
+    import dataclasses
+
+    from mjx_dlo.scene import SceneParams
+
+    try:
+        dataclasses.replace(SceneParams(), **mesh_params(mesh)).resolved()
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{mesh!r}: expected NxL, e.g. 3x33 ({e})") from None
+    return mesh
+
+
 #: The names of :func:`settles` (listed here so that argument parsers need not import JAX).
 SETTLES = ("default", "converged", "substep-1.25cm")
 
