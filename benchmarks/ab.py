@@ -129,13 +129,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
                          "ratio_max": float(ratios.max())}
     return {"mesh": mesh, "batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
             "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s, "rounds": out,
-            "settle": {name: changed(settles()[name]) for name in settle}, "ratios": summary}
-
-
-def changed(opt) -> dict:
-    """The fields of ``opt`` (a ``sim.Options``) that differ from the defaults."""
-    default = type(opt)().asdict()
-    return {k: v for k, v in opt.asdict().items() if v != default[k]}
+            "settle": {name: settles()[name].changes() for name in settle}, "ratios": summary}
 
 
 def table(res: dict) -> str:

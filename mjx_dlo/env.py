@@ -249,12 +249,8 @@ class Env:
         if start is not None and self.physical:
             s = start
         elif theta is not None and self.physical:
-            th = jnp.asarray(theta, jnp.float64).reshape(3)
-            if self.backend is None:
-                s = goals_lib.start_state(self.model, th)
-            else:
-                home = jax.tree.map(lambda a: a[None], sim.init(self.model))
-                s = jax.tree.map(lambda a: a[0], self.backend.step_states(home, home.tcp_pos, boxes.tcp_quat(th)[None]))
+            home = sim.init(self.model)  # the gripper turned to theta at home (goals.start_state)
+            s = self._move(home, home.tcp_pos, boxes.tcp_quat(jnp.asarray(theta, jnp.float64).reshape(3)))
         else:
             s = jax.tree.map(lambda a: a[si], self.starts)
         theta = self.start_theta(zeta) if theta is None else theta
@@ -276,11 +272,14 @@ class Env:
 
     def _step(self, state: EnvState, action: jax.Array) -> EnvState:
         info, target, quat = self._command_of(state, action)
+        return self._settled(state, info, self._move(state.sim, target, quat))
+
+    def _move(self, s: sim.SimState, target: jax.Array, quat: jax.Array) -> sim.SimState:
+        """One control step of one bar on this environment's engine."""
         if self.backend is None:
-            return self._settled(state, info, sim.move_tcp(self.model, state.sim, target, quat))
+            return sim.move_tcp(self.model, s, target, quat)
         one = lambda a: a[None]  # noqa: E731
-        new = self.backend.step_states(jax.tree.map(one, state.sim), one(target), one(quat))
-        return self._settled(state, info, jax.tree.map(lambda a: a[0], new))
+        return jax.tree.map(lambda a: a[0], self.backend.step_states(jax.tree.map(one, s), one(target), one(quat)))
 
     def step_batch(self, states: EnvState, actions: jax.Array, chunk: int = 64, mesh=None) -> EnvState:
         """:meth:`step` for a batch (leading axis of ``states``, ``actions`` (n, action_size)).

@@ -152,9 +152,9 @@ def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
         except (ValueError, TypeError) as err:
             raise ValueError(f"cannot read goal set {path}: its options are corrupt ({err})") from err
         if made_with != model.opt:
-            diff = {k: v for k, v in made_with.asdict().items() if model.opt.asdict()[k] != v}
-            raise ValueError(f"goal set {path} was made with other control-step options ({diff}, this model "
-                             f"{ {k: model.opt.asdict()[k] for k in diff} }): regenerate it with this model")
+            raise ValueError(f"goal set {path} was made with other control-step options "
+                             f"({made_with.changes(model.opt)}, this model {model.opt.changes(made_with)}): "
+                             f"regenerate it with this model")
     return goal_set(data["points"], data["zeta"], data["tcp_pos"], data["tcp_quat"], data["path"],
                     data["path_len"])
 

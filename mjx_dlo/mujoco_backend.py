@@ -67,10 +67,12 @@ def vertex_dofs(model: SceneModel) -> np.ndarray:
     return out
 
 
-def to_mujoco(model: SceneModel, x: np.ndarray, v: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(qpos, qvel) of ``mj_model`` for JAX-ordered vertex positions x, velocities v (nvert, 3), arm q (7,)."""
+def to_mujoco(model: SceneModel, x: np.ndarray, v: np.ndarray, q: np.ndarray,
+              dofs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos, qvel) of ``mj_model`` for JAX-ordered vertex positions x, velocities v (nvert, 3), arm q (7,);
+    ``dofs``: :func:`vertex_dofs` of the model, when the caller has it already."""
     m = model.mj_model
-    dofs = vertex_dofs(model)
+    dofs = vertex_dofs(model) if dofs is None else dofs
     free = dofs[:, 0] >= 0
     qpos, qvel = m.qpos0.copy(), np.zeros(m.nv)
     body_pos = m.body_pos[m.flex_vertbodyid[np.asarray(model.vert_order)]]
@@ -80,9 +82,9 @@ def to_mujoco(model: SceneModel, x: np.ndarray, v: np.ndarray, q: np.ndarray) ->
     return qpos, qvel
 
 
-def _vertex_velocities(model: SceneModel, qvel: np.ndarray) -> np.ndarray:
-    """JAX-ordered vertex velocities (nvert, 3) of ``qvel`` (0 for the pinned and held vertices)."""
-    dofs = vertex_dofs(model)
+def _vertex_velocities(dofs: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """JAX-ordered vertex velocities (nvert, 3) of ``qvel`` (0 for the pinned and held vertices), for the model's
+    :func:`vertex_dofs` ``dofs``."""
     free = dofs[:, 0] >= 0
     v = np.zeros(dofs.shape)
     v[free] = np.asarray(qvel)[dofs[free]]
@@ -142,7 +144,7 @@ class MujocoBackend:
         #: qpos addresses of the arm's joints, their dof addresses, and the free bar vertices' dof addresses.
         self.arm_qpos = list(model.arm.qpos_adr)
         self.arm_dofs = arm_dofs
-        dofs = vertex_dofs(model)
+        dofs = self._dofs = vertex_dofs(model)
         self.vertex_dofs = dofs[dofs[:, 0] >= 0].reshape(-1)
         self._local = threading.local()
         self._threads = threads or os.cpu_count() or 1
@@ -160,12 +162,13 @@ class MujocoBackend:
     def init(self) -> MjState:
         """The bar at rest, the arm at home."""
         fm = self.model.flex
-        qpos, qvel = to_mujoco(self.model, np.asarray(fm.x0), np.zeros(fm.x0.shape), np.asarray(self.model.home_q))
+        qpos, qvel = to_mujoco(self.model, np.asarray(fm.x0), np.zeros(fm.x0.shape), np.asarray(self.model.home_q),
+                               self._dofs)
         return MjState(qpos=qpos, qvel=qvel)
 
     def from_sim(self, state: simstate.SimState) -> MjState:
         """The MuJoCo state equal to a JAX :class:`mjx_dlo.sim.SimState`."""
-        qpos, qvel = to_mujoco(self.model, np.asarray(state.x), np.asarray(state.v), np.asarray(state.q))
+        qpos, qvel = to_mujoco(self.model, np.asarray(state.x), np.asarray(state.v), np.asarray(state.q), self._dofs)
         return MjState(qpos=qpos, qvel=qvel)
 
     def positions(self, state: MjState) -> np.ndarray:
@@ -281,11 +284,11 @@ class MujocoBackend:
             if n[i] == 0:
                 return x[i], v[i], 0, True
             d = self._data()
-            d.qpos[:], d.qvel[:] = to_mujoco(self.model, x[i], v[i], q0[i])
+            d.qpos[:], d.qvel[:] = to_mujoco(self.model, x[i], v[i], q0[i], self._dofs)
             steps = self._follow(d, q0[i], q1[i], int(n[i]))
             if not np.all(np.isfinite(d.qpos)):
                 return x[i], v[i], steps, False
-            return vertex_positions(self.model, d), _vertex_velocities(self.model, d.qvel), steps, True
+            return vertex_positions(self.model, d), _vertex_velocities(self._dofs, d.qvel), steps, True
 
         with cf.ThreadPoolExecutor(self._threads) as pool:
             out = list(pool.map(one, range(len(n))))

@@ -86,6 +86,11 @@ class Options:
                             f"{', '.join(f.name for f in dataclasses.fields(self))})")
         return dataclasses.replace(self, **changes)
 
+    def changes(self, base: Options | None = None) -> dict:
+        """The fields whose values differ from ``base`` (default: the defaults), with these options' values."""
+        ref = (base if base is not None else Options()).asdict()
+        return {k: v for k, v in self.asdict().items() if v != ref[k]}
+
     def asdict(self) -> dict:
         """The options as a JSON-able dict (what goal sets and checkpoints record)."""
         return dataclasses.asdict(self)

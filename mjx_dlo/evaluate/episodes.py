@@ -172,10 +172,10 @@ def rollout_program(env, act, steps: int, chunk: int = 64):
     ``env.step_batch`` (Newton iterations packed into chunks of ``chunk``, :func:`mjx_dlo.sim.move_tcp_batch`).
     What is recorded is described in :class:`Episodes`; ``stop`` (B,) is the step each episode stopped at.
     """
-    physical = getattr(env, "physical", False) and hasattr(env, "step_batch")
+    batched = hasattr(env, "step_batch")
 
     def step_all(states, actions):
-        return env.step_batch(states, actions, chunk=chunk) if physical else jax.vmap(env.step)(states, actions)
+        return env.step_batch(states, actions, chunk=chunk) if batched else jax.vmap(env.step)(states, actions)
 
     def run(params, s0, stop):
         b = s0.reward.shape[0]
