@@ -2,8 +2,8 @@
      A tetrahedral flex grid (dim=3): 2 x 2 nodes across the section, 17 node layers along the axis
      (68 vertices, 96 tetrahedra), the paper's resolution. Young 2.5 MPa, Poisson 0.3, mass 0.2 kg,
      Rayleigh damping 0.01 s. The bottom layer is pinned (the fixed clamp); the top layer is held by the
-     gripper: mjx_dlo.scene re-assigns those vertices to the hand body through MjSpec (2.4 cm above the TCP).
-     Variants (length, material, resolution) are made by mjx_dlo.scene, which rewrites the attributes below. -->
+     gripper: mjx_dlo.sim.scene re-assigns those vertices to the hand body through MjSpec (2.4 cm above the TCP).
+     Variants (length, material, resolution) are made by mjx_dlo.sim.scene, which rewrites the attributes below. -->
 <mujoco model="dlo">
   <worldbody>
     <flexcomp name="dlo" type="grid" dim="3" count="2 2 17" spacing="0.05 0.05 0.064375"

@@ -1,5 +1,5 @@
 <!-- The MultiAC6 scene: a Franka Panda holding the top of a clamped foam bar (see panda.xml, dlo.xml).
-     Open it in MuJoCo's viewer as is; mjx_dlo.scene compiles it through MjSpec, with variants of the bar,
+     Open it in MuJoCo's viewer as is; mjx_dlo.sim.scene compiles it through MjSpec, with variants of the bar,
      and re-assigns the bar's top layer to the hand so that the gripper holds it rigidly. -->
 <mujoco model="multiac6">
   <compiler angle="radian" autolimits="true"/>

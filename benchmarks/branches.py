@@ -14,7 +14,7 @@ the reference, MuJoCo C's converged dynamics (h = 20 ms, settled below 1e-5 m/s)
 3. the JAX engine runs them again with each named set of options (``default``; ``converged``:
    :data:`sim.CONVERGED_PATH`, every intermediate equilibrium converged; ``substep-1.25cm``: one Newton
    iteration per intermediate sub-step of 1.25 cm, its two steps at the same pose; all three with the same
-   Newton step and line search, :func:`mjx_dlo.flex.newton_move`);
+   Newton step and line search, :func:`mjx_dlo.sim.statics.newton_move`);
 4. per control step and setting, the largest feature-point distance to the reference: within 1 mm is the
    same equilibrium, more than 1 cm apart the other branch.
 
@@ -181,7 +181,8 @@ def main() -> None:
     import jax
     import jax.numpy as jnp
 
-    from mjx_dlo import scene, sim
+    from mjx_dlo import sim
+    from mjx_dlo.sim import scene
 
     model = sim.load()
     walk = commands(args.envs, args.steps, args.seed)

@@ -63,7 +63,7 @@ def check_mesh(mesh: str) -> str:
     import argparse
     import dataclasses
 
-    from mjx_dlo.scene import SceneParams
+    from mjx_dlo.sim.scene import SceneParams
 
     try:
         dataclasses.replace(SceneParams(), **mesh_params(mesh)).resolved()
@@ -83,7 +83,7 @@ def settles() -> dict:
     same pose, the default path without chord steps along it. So ``default`` against ``substep-1.25cm`` is
     what the chord path saves, and ``substep-1.25cm`` against ``converged`` what one iteration per
     intermediate sub-step saves. Options only: all three take the same Newton step and line search
-    (``flex.newton_move``)."""
+    (``statics.newton_move``)."""
     from mjx_dlo import sim
 
     return {"default": sim.Options(), "converged": sim.CONVERGED_PATH,

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_dlo
-from mjx_dlo import boxes, goals, sim
+from mjx_dlo import sim
+from mjx_dlo.envs import goals, workspace
 
 
 def bench_steps(batches: list[int], steps: int, n_per_zeta: int, chunk: int) -> None:
@@ -77,7 +78,7 @@ def bench_straight(n: int, n_per_zeta: int, out: str) -> None:
     idx = np.linspace(0, len(gs) - 1, min(n, len(gs))).astype(int)
     g = jax.tree.map(lambda a: a[idx], gs)
     starts = goals.start_states(model, np.asarray(g.zeta))
-    quats = jax.vmap(boxes.tcp_quat)(g.zeta)
+    quats = jax.vmap(workspace.tcp_quat)(g.zeta)
     arr, _ = goals.pad_paths([np.stack(goals._straight_steps(np.asarray(starts.tcp_pos[i]),
                                                              np.asarray(g.tcp_pos[i])[None]))
                               for i in range(len(idx))])
@@ -86,7 +87,7 @@ def bench_straight(n: int, n_per_zeta: int, out: str) -> None:
     err = np.asarray(jnp.max(jnp.linalg.norm(f - g.points, axis=-1), axis=-1))
     zeta = np.asarray(g.zeta)
     labels, fracs = [], []
-    for z in boxes.ZETAS:
+    for z in workspace.ZETAS:
         m = np.all(np.isclose(zeta, z), axis=1)
         if m.any():
             labels.append(f"({z[0]:+.1f}, {z[1]:+.1f})")

@@ -13,7 +13,7 @@ The trees alternate round by round, so a shared machine's drifting load hits bot
 ``--kernels`` times the Newton iteration's parts instead, with the working tree's
 :func:`benchmarks.sim.profile` run on each tree's ``mjx_dlo`` (``jit(vmap(...))`` over ``--batch`` bent bars at
 equilibrium after one random control step, with the gripper then moved by 2 mm; µs per environment, median of
-40 calls): forces, energy, the Hessian blocks, their block Cholesky, one block solve, ``flex.newton_step`` and IK.
+40 calls): forces, energy, the Hessian blocks, their block Cholesky, one block solve, ``statics.newton_step`` and IK.
 """
 
 from __future__ import annotations

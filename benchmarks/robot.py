@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_dlo import robot
+from mjx_dlo.sim import robot
 
 PANDA_XML = Path(__file__).resolve().parents[1] / "assets" / "panda.xml"
 

@@ -36,8 +36,13 @@ out, n_goals, envs, episodes, length, eval_goals = sys.argv[2], *map(int, sys.ar
 import jax
 import numpy as np
 import mjx_dlo
-from mjx_dlo import artifacts, goals, sim
-from mjx_dlo import train as T
+from mjx_dlo import artifacts, sim
+try:
+    from mjx_dlo.envs import goals
+    from mjx_dlo.ddpg import train as T
+except ImportError:  # a tree of the flat layout (mjx_dlo.goals, mjx_dlo.train)
+    from mjx_dlo import goals
+    from mjx_dlo import train as T
 from mjx_dlo.ddpg import load_policy
 from mjx_dlo.evaluate.episodes import run_episodes
 

@@ -132,7 +132,8 @@ def same_start_distances(check_envs: int, steps: int, timesteps: list[float]) ->
     import jax
 
     from benchmarks.branches import distance, run_jax, run_mujoco
-    from mjx_dlo import scene, sim
+    from mjx_dlo import sim
+    from mjx_dlo.sim import scene
 
     model = sim.load()
     walk = commands(check_envs, steps + 1)
@@ -159,7 +160,14 @@ def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
     import jax
     import jax.numpy as jnp
 
-    from mjx_dlo import flex, robot, sim
+    from mjx_dlo import sim
+
+    try:
+        from mjx_dlo.sim import flex, robot, statics
+    except ImportError:  # a tree of the flat layout (benchmarks.revisions --kernels): the statics are in mjx_dlo.flex
+        from mjx_dlo import flex, robot
+
+        statics = flex
 
     model = sim.load()
     fm = model.flex
@@ -180,9 +188,9 @@ def profile(batch: int = 64, calls: int = 40) -> list[tuple[str, float]]:
         ("Hessian blocks", jax.vmap(lambda x: flex.hessian_blocks(fm, x, 1.0)), (x,)),
         ("block Cholesky", jax.vmap(flex.block_cholesky), blocks),
         ("block solve", jax.vmap(flex.block_solve), (fac, rhs)),
-        ("newton_factor (H + Cholesky)", jax.vmap(lambda x: flex.newton_factor(fm, x, jnp.zeros(()))), (x,)),
-        ("newton_move (one step)", jax.vmap(lambda f, x: flex.newton_move(fm, f, x, jnp.zeros(()))), (fac, x)),
-        (f"newton_step, chord={chord}", jax.vmap(lambda x, h: flex.newton_step(fm, x, h, jnp.zeros(()), chord)),
+        ("newton_factor (H + Cholesky)", jax.vmap(lambda x: statics.newton_factor(fm, x, jnp.zeros(()))), (x,)),
+        ("newton_move (one step)", jax.vmap(lambda f, x: statics.newton_move(fm, f, x, jnp.zeros(()))), (fac, x)),
+        (f"newton_step, chord={chord}", jax.vmap(lambda x, h: statics.newton_step(fm, x, h, jnp.zeros(()), chord)),
          (x, held)),
         ("IK (once per control step)", jax.vmap(lambda q, p, r: robot.ik(model.arm, q, p, r).q), (state.q, p, quat)),
     ]

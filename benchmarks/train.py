@@ -25,8 +25,8 @@ import optax
 
 import mjx_dlo  # noqa: F401  (x64 on, as in training)
 from mjx_dlo import ddpg
-from mjx_dlo import train as T
 from mjx_dlo.ddpg import replay
+from mjx_dlo.ddpg import train as T
 
 
 def _device() -> str:

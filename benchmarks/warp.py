@@ -1,6 +1,6 @@
 """Control steps per second on MJX-Warp (``mujoco_warp``) on the CPU, batched over worlds, against MuJoCo C.
 
-The control step is the one of :class:`mjx_dlo.mujoco_backend.MujocoBackend` (and of ``benchmarks/sim.py``):
+The control step is the one of :class:`mjx_dlo.sim.mujoco.MujocoBackend` (and of ``benchmarks/sim.py``):
 IK on the host per world, the joint path in ``sim.joint_path_substeps`` sub-steps (one step each, the arm
 written kinematically before and after every step), then settling until the fastest bar vertex is slower
 than ``settle_tol`` (1e-4 m/s). Warp runs the sub-steps and the settle loop for all worlds at once; a batch
@@ -134,7 +134,7 @@ def warp_move_tcp(backend, w: WarpWorlds, pos, quat, max_settle_steps: int, keep
 
 def warp_features(backend, w: WarpWorlds) -> np.ndarray:
     """(nworld, 4, 3) feature points of the Warp worlds (kinematics by the backend, in float64)."""
-    from mjx_dlo.mujoco_backend import MjState
+    from mjx_dlo.sim.mujoco import MjState
 
     return np.stack([backend.features(MjState(q.astype(np.float64), v.astype(np.float64)))
                      for q, v in zip(w.qpos, w.qvel, strict=True)])
@@ -218,7 +218,7 @@ def _fmt_diff(d: tuple[float, int, float] | None) -> str:
 
 
 def main() -> None:
-    from mjx_dlo import mujoco_backend
+    from mjx_dlo.sim import mujoco as mujoco_backend
 
     default_iterations = mujoco_backend.MujocoBackend.__init__.__kwdefaults__["iterations"]
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

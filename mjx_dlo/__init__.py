@@ -9,13 +9,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from mjx_dlo import ddpg, flex, robot, scene, sim  # noqa: E402
-from mjx_dlo.env import ACEnv, Env, EnvState, OrientationEnv, PositionEnv, make  # noqa: E402
-from mjx_dlo.goals import GoalSet, goal_set  # noqa: E402
-from mjx_dlo.gym import register as _register_gymnasium_ids  # noqa: E402
+from mjx_dlo import ddpg, envs, sim  # noqa: E402
+from mjx_dlo.envs import ACEnv, Env, EnvState, OrientationEnv, PositionEnv, make  # noqa: E402
+from mjx_dlo.envs.goals import GoalSet, goal_set  # noqa: E402
+from mjx_dlo.envs.gym import register as _register_gymnasium_ids  # noqa: E402
 
-_register_gymnasium_ids()  # gymnasium.make("mjx_dlo/Position-v0", ...): mjx_dlo.gym.IDS
+_register_gymnasium_ids()  # gymnasium.make("mjx_dlo/Position-v0", ...): mjx_dlo.envs.gym.IDS
 
 __version__ = "0.1.0"
-__all__ = ["ddpg", "flex", "robot", "scene", "sim", "make", "Env", "PositionEnv", "OrientationEnv", "ACEnv", "EnvState",
+__all__ = ["ddpg", "envs", "sim", "make", "Env", "PositionEnv", "OrientationEnv", "ACEnv", "EnvState",
            "GoalSet", "goal_set", "__version__"]

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> None:
     from tqdm import tqdm
 
     from mjx_dlo import sim
-    from mjx_dlo.transforms import mat_to_quat, rot_x, rot_y
+    from mjx_dlo.sim.transforms import mat_to_quat, rot_x, rot_y
 
     t0 = time.perf_counter()
     model = sim.load(length=args.length, young=args.young)

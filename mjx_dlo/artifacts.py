@@ -4,7 +4,7 @@ Layout::
 
     mjx_dlo/pretrained/
       manifest.json                      format, simulator version, scene hash, SHA-256 of every file
-      goals/<set>-<scene>-...-sim<N>-v1.npz   the six test sets and the validation set (mjx_dlo.goals)
+      goals/<set>-<scene>-...-sim<N>-v1.npz   the six test sets and the validation set (mjx_dlo.envs.goals)
       agents/<slot>/s<seed>/             one trained actor: policy.msgpack + meta.json (a loadable
                                          mjx_dlo.ddpg checkpoint without the training state), config.yaml,
                                          metrics.csv (training log) and curve.csv (validation success

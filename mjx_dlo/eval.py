@@ -12,7 +12,7 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mjx_dlo import goals
+    from mjx_dlo.envs import goals
     from mjx_dlo.evaluate import cli
 
     goals.enable_compile_cache()

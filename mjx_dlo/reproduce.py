@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_dlo import artifacts
-from mjx_dlo import goals as goals_lib
+from mjx_dlo.envs import goals as goals_lib
 
 #: The agents of Tables I, II and III: slot -> train.py overrides.
 JOBS = {
@@ -91,7 +91,7 @@ def run_config(job: Job) -> dict:
     """The composed Hydra config of a job (what train.py would run)."""
     from hydra import compose, initialize_config_dir
 
-    from mjx_dlo import train_cli  # registers the structured schema
+    from mjx_dlo import train as train_cli  # registers the structured schema
 
     with initialize_config_dir(config_dir=str(train_cli.CONF), version_base=None):
         cfg = compose("config", overrides=[o for o in job.command()[3:] if not o.startswith("out=")])
@@ -178,7 +178,7 @@ def multirun_commands(todo: list[Job], launcher: str, n_jobs: int) -> list[list[
 def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 30) -> Path:
     """Success on the validation set of every checkpoint of ``job`` -> ``<folder>/curve.csv`` (skipped when it
     is newer than the last checkpoint)."""
-    from mjx_dlo import env as env_lib
+    from mjx_dlo import envs as env_lib
     from mjx_dlo.ddpg import checkpoint as ckpt
 
     path = job.folder / "curve.csv"

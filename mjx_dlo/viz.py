@@ -2,7 +2,7 @@
 
 Rendering uses :class:`mujoco.Renderer` (offscreen OpenGL) on ``SceneModel.mj_model``: each
 :class:`mjx_dlo.sim.SimState` is written into a ``MjData`` (arm joints and bar vertices, through
-:func:`mjx_dlo.mujoco_backend.to_mujoco`), its kinematics are computed and the scene is drawn from one of the
+:func:`mjx_dlo.sim.mujoco.to_mujoco`), its kinematics are computed and the scene is drawn from one of the
 model's cameras (``front``, ``side`` in ``assets/scene.xml``) or any :class:`mujoco.MjvCamera`.
 
 Headless OpenGL (``MUJOCO_GL``)
@@ -43,9 +43,10 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from mjx_dlo import flex, scene, sim
-from mjx_dlo.mujoco_backend import to_mujoco
-from mjx_dlo.scene import SceneModel
+from mjx_dlo import sim
+from mjx_dlo.sim import flex, scene
+from mjx_dlo.sim.mujoco import to_mujoco
+from mjx_dlo.sim.scene import SceneModel
 
 #: Debian / Ubuntu packages for headless software rendering, per ``MUJOCO_GL`` value.
 GL_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0", "osmesa": "libosmesa6"}

@@ -1,7 +1,7 @@
 """The simulator's golden regression: fixed TCP paths and the settled feature points they reach.
 
 ``tests/data/golden.npz`` holds, for a few gripper orientations, a path of control steps from an episode's
-start (:func:`mjx_dlo.goals.start_states`) and the 4 feature points after each step, with the
+start (:func:`mjx_dlo.envs.goals.start_states`) and the 4 feature points after each step, with the
 :data:`mjx_dlo.version.SIM_VERSION` that made them. ``tests/test_golden.py`` reruns the paths: a change that
 moves a settled point by more than :data:`TOL` must bump ``SIM_VERSION`` and rewrite the file with
 ``python -m tests.golden``. The paths bend the bar sideways and shorten it by at most 2 cm, well before it
@@ -18,8 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_dlo import boxes, goals, sim
-from mjx_dlo.scene import SceneModel
+from mjx_dlo import sim
+from mjx_dlo.envs import goals, workspace
+from mjx_dlo.sim.scene import SceneModel
 from mjx_dlo.version import SIM_VERSION
 
 GOLDEN = Path(__file__).parent / "data" / "golden.npz"
@@ -39,7 +40,7 @@ OFFSETS = np.array([
 def settle_paths(model: SceneModel, move=sim.move_tcp_batch) -> np.ndarray:
     """The feature points (n_paths, n_steps, 4, 3), m, after each control step of the golden paths."""
     states = goals.start_states(model, ZETAS)
-    quats = jax.vmap(boxes.tcp_quat)(jnp.asarray(ZETAS))
+    quats = jax.vmap(workspace.tcp_quat)(jnp.asarray(ZETAS))
     start = np.asarray(states.tcp_pos)
     points = []
     for k in range(OFFSETS.shape[1]):

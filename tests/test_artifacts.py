@@ -9,7 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-from mjx_dlo import artifacts, goals
+from mjx_dlo import artifacts
+from mjx_dlo.envs import goals
 from mjx_dlo.evaluate import cli, runs
 from mjx_dlo.version import SIM_VERSION
 

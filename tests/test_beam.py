@@ -1,11 +1,12 @@
-"""The bar against beam theory (mjx_dlo.beam): closed forms of the clamped-guided bar, not MuJoCo on the same mesh."""
+"""The bar against beam theory (:mod:`mjx_dlo.sim.beam`): closed forms of the clamped-guided bar, not MuJoCo on the
+same mesh."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mjx_dlo import beam, scene
+from mjx_dlo.sim import beam, scene
 
 
 @pytest.fixture(scope="module")

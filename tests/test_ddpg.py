@@ -1,4 +1,4 @@
-"""DDPG (mjx_dlo.ddpg) and the batched training program (mjx_dlo.train) against closed forms and a known task."""
+"""DDPG (mjx_dlo.ddpg) and the batched training program (mjx_dlo.ddpg.train) against closed forms and a known task."""
 
 from __future__ import annotations
 
@@ -18,10 +18,10 @@ import pytest
 
 import mjx_dlo  # noqa: F401  (enables x64: everything below must stay float32 by itself)
 from mjx_dlo import ddpg
-from mjx_dlo import train as T
 from mjx_dlo.ddpg import checkpoint as ckpt
 from mjx_dlo.ddpg import noise as ou
 from mjx_dlo.ddpg import replay
+from mjx_dlo.ddpg import train as T
 
 sys.path.insert(0, str(Path(__file__).parent))
 from pointmass import PointMass, success_rate  # noqa: E402
@@ -300,7 +300,7 @@ import json, sys
 import jax, numpy as np
 sys.path.insert(0, "tests")
 import mjx_dlo
-from mjx_dlo import train as T
+from mjx_dlo.ddpg import train as T
 from pointmass import PointMass
 assert len(jax.devices()) == 2, jax.devices()
 env = PointMass()

@@ -1,4 +1,4 @@
-"""The environments (mjx_dlo.env) and goal sets (mjx_dlo.goals) against the paper's definitions."""
+"""The environments (mjx_dlo.envs) and goal sets (mjx_dlo.envs.goals) against the paper's definitions."""
 
 from __future__ import annotations
 
@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 import mjx_dlo
-from mjx_dlo import boxes, goals, rewards, sim
-from mjx_dlo import env as env_lib
+from mjx_dlo import envs as env_lib
+from mjx_dlo import sim
+from mjx_dlo.envs import goals, rewards, workspace
 
 
 @pytest.fixture(scope="session")
@@ -188,18 +189,18 @@ def test_ac_pose_box_cuts_no_goal_out(model, seen, envs):
     error."""
     env = mjx_dlo.make("ac3", goals=seen, model=model)
     assert env.box == "union" and envs["ac3"].box == "flat"
-    np.testing.assert_allclose(envs["ac3"].pose_box[0], boxes.FLAT_POSE_BOX)
+    np.testing.assert_allclose(envs["ac3"].pose_box[0], workspace.FLAT_POSE_BOX)
     lo, hi = env.pose_box[0]
     tcp = np.asarray(seen.tcp_pos)
     assert np.all(tcp >= lo - 1e-9) and np.all(tcp <= hi + 1e-9)
-    flat = boxes.FLAT_POSE_BOX
+    flat = workspace.FLAT_POSE_BOX
     # the shipped large test set: the flat box would cut many of its goals out, the union none
     large = np.asarray(goals.load_or_generate(model, "large", folder=None, progress=False).tcp_pos)
     outside = np.any((large < flat[0]) | (large > flat[1]), axis=-1)
     assert outside.mean() > 0.1, outside.mean()
     assert np.all(large >= lo - 1e-9) and np.all(large <= hi + 1e-9)
-    for z in boxes.ZETAS:  # the union holds every orientation's box
-        b = boxes.pose_box(z)
+    for z in workspace.ZETAS:  # the union holds every orientation's box
+        b = workspace.pose_box(z)
         assert np.all(b[0] >= lo) and np.all(b[1] <= hi)
     far = jnp.array([1.0, 1.0, -1.0])  # a command far outside: clipped onto the union's corner
     target, _ = env.command(jnp.array([0.6, 0.45, 0.25]), jnp.zeros(3), far, jnp.int32(0))

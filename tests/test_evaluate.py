@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 
 import mjx_dlo
-from mjx_dlo import boxes, goals, sim
-from mjx_dlo import train as T
+from mjx_dlo import sim
 from mjx_dlo.ddpg import checkpoint as ckpt
+from mjx_dlo.ddpg import train as T
+from mjx_dlo.envs import goals, workspace
 from mjx_dlo.evaluate import cli, metrics, paper, robustness, runs
 from mjx_dlo.evaluate.episodes import Episodes, subsample
 
@@ -125,7 +126,7 @@ def test_runs_are_found_by_saved_config(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory, model):
+def tiny(tmp_path_factory, model):
     """Tiny goal sets (8 goals each: random shapes near the bar at rest, one per orientation) in a temporary
     cache, and tiny agents trained for a few steps: Agent_p (position) and the paper's stepped Agent_o."""
     root = tmp_path_factory.mktemp("eval")
@@ -134,7 +135,7 @@ def workspace(tmp_path_factory, model):
     rest = np.asarray(sim.features(model, sim.init(model)))
     for name in ("seen", "unseen", "large"):
         pts = rest[None] + rng.normal(0.0, 0.03, (8, 4, 3))
-        goals.save(goals.set_path(name, model, 0, 1, "paths", cache / "goals"), goals.goal_set(pts, boxes.ZETAS),
+        goals.save(goals.set_path(name, model, 0, 1, "paths", cache / "goals"), goals.goal_set(pts, workspace.ZETAS),
                    model, {"test": True})
     seen = goals.load(goals.set_path("seen", model, 0, 1, "paths", cache / "goals"), model)
     for mode, one_shot in (("orientation", False), ("orientation", True), ("position", False)):
@@ -152,11 +153,11 @@ def read_csv(path: Path) -> list[dict]:
 
 
 @pytest.mark.filterwarnings("ignore:os.fork")  # imageio-ffmpeg's encoder subprocess for the episode video
-def test_compare_end_to_end(workspace, monkeypatch, capsys):
-    monkeypatch.setenv("MJX_DLO_CACHE", str(workspace / "cache"))
-    out, report = workspace / "eval", workspace / "docs" / "RESULTS.md"
+def test_compare_end_to_end(tiny, monkeypatch, capsys):
+    monkeypatch.setenv("MJX_DLO_CACHE", str(tiny / "cache"))
+    out, report = tiny / "eval", tiny / "docs" / "RESULTS.md"
     argv = ["--compare", "multiac6", "multiac6*", "--orientation", "--backend", "jax", "mujoco", "--outputs",
-            str(workspace / "outputs"), "--goals-per-set", "2", "--n-per-zeta", "1", "--steps", "2", "--out",
+            str(tiny / "outputs"), "--goals-per-set", "2", "--n-per-zeta", "1", "--steps", "2", "--out",
             str(out), "--report", str(report), "--no-progress"]
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out
@@ -196,14 +197,14 @@ def test_compare_end_to_end(workspace, monkeypatch, capsys):
         assert (out / "episode_strip.png").is_file() and (out / "episode_bar3d.png").is_file()
         assert "figures/eval/compare-jax-mujoco-episode_strip.png" in text
     # a second run with another table keeps the first run's sections in the report
-    assert cli.main(["--orientation", "--outputs", str(workspace / "outputs"), "--goals-per-set", "1",
-                     "--n-per-zeta", "1", "--out", str(workspace / "eval2"), "--report", str(report),
+    assert cli.main(["--orientation", "--outputs", str(tiny / "outputs"), "--goals-per-set", "1",
+                     "--n-per-zeta", "1", "--out", str(tiny / "eval2"), "--report", str(report),
                      "--no-progress"]) == 0
     assert "<!-- eval:compare-jax-mujoco -->" in report.read_text()
     assert report.read_text().count("<!-- eval:orientation -->") == 1
 
 
-def test_bad_input_gives_clear_errors(workspace, tmp_path, capsys):
+def test_bad_input_gives_clear_errors(tiny, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["--compare", "ac9"])
     assert e.value.code == 2 and "unknown agent 'ac9'" in capsys.readouterr().err
@@ -212,7 +213,7 @@ def test_bad_input_gives_clear_errors(workspace, tmp_path, capsys):
     assert "nothing to evaluate" in capsys.readouterr().err
     # a corrupt checkpoint
     run = tmp_path / "broken"
-    src = ckpt.resolve(workspace / "outputs" / "position" / "20260101-000000-s0")
+    src = ckpt.resolve(tiny / "outputs" / "position" / "20260101-000000-s0")
     dst = ckpt.export_policy(src, run / "checkpoints" / "step-1")  # the layout of the format before orbax
     (dst / ckpt.POLICY).write_bytes(b"not msgpack")
     assert cli.main(["--compare", "multiac6*", "--runs", f"position={run}"]) == 2

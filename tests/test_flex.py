@@ -1,4 +1,4 @@
-"""The pure-JAX flex engine (mjx_dlo.flex) against MuJoCo's C engine, autodiff and dense linear algebra.
+"""The pure-JAX flex engine (mjx_dlo.sim.flex) against MuJoCo's C engine, autodiff and dense linear algebra.
 
 Two MuJoCo models serve as the reference:
   * a bar-only model compiled from ``assets/dlo.xml`` with both end layers pinned (every vertex between
@@ -17,8 +17,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_dlo import flex, mujoco_backend, robot, scene, sim
-from mjx_dlo.transforms import mat_to_quat, rot_x, rot_y
+from mjx_dlo import sim
+from mjx_dlo.sim import flex, robot, scene, statics
+from mjx_dlo.sim import mujoco as mujoco_backend
+from mjx_dlo.sim.transforms import mat_to_quat, rot_x, rot_y
 
 N_STATES = 6  # random deformed, moving states per force check
 FORCE_RTOL = 1e-9
@@ -221,7 +223,7 @@ def test_line_energy_is_the_energy_along_the_line(model):
     dx[fm.free] = rng.normal(0.0, 0.01, dx[fm.free].shape)
     x, dx = jnp.asarray(x), jnp.asarray(dx)
     g = flex._pair_edge_vectors(fm, x)
-    e0, c = flex._line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
+    e0, c = flex.line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
     assert abs(float(e0) - float(flex.energy(fm, x))) <= 1e-12 * abs(float(e0))
     for a in (0.3, 1.0, 3.0):
         quartic = a * (c[0] + a * (c[1] + a * (c[2] + a * c[3])))
@@ -250,21 +252,21 @@ def _soft_factor_direction(fm, rng, softness: float):
 
 @pytest.mark.parametrize("softness", [0.5, 1.0])
 def test_line_minimiser_is_the_energy_minimum_along_the_line(model, softness):
-    """flex._line_minimiser, from the quartic's coefficients, against flex.energy on a fine grid of lengths."""
+    """statics.line_minimiser, from the quartic's coefficients, against flex.energy on a fine grid of lengths."""
     fm = model.flex
     x, _, dx = _soft_factor_direction(fm, np.random.default_rng(3), softness)
     g = flex._pair_edge_vectors(fm, x)
-    _, c = flex._line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
+    _, c = flex.line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
     grid = np.linspace(1 / 16, 2.0, 3001)
     e = _energy_along(fm, x, dx, grid)
     ref = grid[np.argmin(e)]
     assert 1 / 16 < ref < 2.0, ref  # an interior minimum, away from 1
     assert abs(ref - 1.0) > 0.05, ref
-    got = float(flex._line_minimiser(c, 1 / 16, 2.0))
+    got = float(statics.line_minimiser(c, 1 / 16, 2.0))
     assert abs(got - ref) <= grid[1] - grid[0], (got, ref)
     # clipped to the interval when the minimum lies beyond it
     lo, hi = (1 / 16, 0.5 * ref) if ref > 1 else (1.5 * ref, 2.0)
-    assert float(flex._line_minimiser(c, lo, hi)) == pytest.approx(hi if ref > 1 else lo)
+    assert float(statics.line_minimiser(c, lo, hi)) == pytest.approx(hi if ref > 1 else lo)
 
 
 def test_unshifted_step_goes_to_the_energy_minimum_along_it(model):
@@ -272,8 +274,8 @@ def test_unshifted_step_goes_to_the_energy_minimum_along_it(model):
     it (about 1.7x), so it lowers the energy as far as the best length on a fine grid does."""
     fm = model.flex
     x, factor, dx = _soft_factor_direction(fm, np.random.default_rng(4), 1.3)
-    assert 2.0 * float(jnp.max(jnp.abs(dx))) < flex.MAX_STEP  # no cap on the lengths tried
-    x_new, step, _, failed = flex.newton_move(fm, factor, x, jnp.zeros(()))
+    assert 2.0 * float(jnp.max(jnp.abs(dx))) < statics.MAX_STEP  # no cap on the lengths tried
+    x_new, step, _, failed = statics.newton_move(fm, factor, x, jnp.zeros(()))
     assert not bool(failed)
     grid = np.linspace(1 / 16, 2.0, 3001)
     e = _energy_along(fm, x, dx, grid)

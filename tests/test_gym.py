@@ -1,4 +1,4 @@
-"""The Gymnasium interfaces (mjx_dlo.gym): Gymnasium's own environment checker, and the vector env."""
+"""The Gymnasium interfaces (mjx_dlo.envs.gym): Gymnasium's own environment checker, and the vector env."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mjx_dlo
-from mjx_dlo import goals
-from mjx_dlo.gym import DloEnv, DloVectorEnv
+from mjx_dlo.envs import goals
+from mjx_dlo.envs.gym import DloEnv, DloVectorEnv
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +54,7 @@ def test_registered_ids_make_and_make_vec():
     """Importing mjx_dlo registers one id per mode: gymnasium.make builds a DloEnv, make_vec a DloVectorEnv."""
     import gymnasium as gym
 
-    from mjx_dlo import gym as dgym
+    from mjx_dlo.envs import gym as dgym
 
     for name, mode in dgym.IDS.items():
         env = gym.make(name)

@@ -1,4 +1,4 @@
-"""Panda kinematics (mjx_dlo.robot) against MuJoCo C, MJX, finite differences and IK round trips."""
+"""Panda kinematics (mjx_dlo.sim.robot) against MuJoCo C, MJX, finite differences and IK round trips."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_dlo import robot, transforms
+from mjx_dlo.sim import robot, transforms
 
 PANDA_XML = Path(__file__).resolve().parents[1] / "assets" / "panda.xml"
 HOME = jnp.array(robot.HOME_Q)
@@ -120,7 +120,7 @@ def test_tcp_pose_matches_mjx():
     (the same scene with the flex removed through MjSpec; MJX refuses flex models)."""
     from mujoco import mjx
 
-    from mjx_dlo import scene
+    from mjx_dlo.sim import scene
 
     full = scene.load()
     rigid = scene.rigid_arm_model()

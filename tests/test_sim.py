@@ -16,8 +16,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_dlo import mujoco_backend, robot, scene, sim
-from mjx_dlo.transforms import mat_to_quat, rot_x, rot_y
+from mjx_dlo import sim
+from mjx_dlo.sim import mujoco as mujoco_backend
+from mjx_dlo.sim import robot, scene
+from mjx_dlo.sim.transforms import mat_to_quat, rot_x, rot_y
 
 N_POSES = 20
 BOX_LOW = np.array([0.404, -0.25, 0.271])

@@ -72,7 +72,7 @@ def test_budget_groups_compose():
     x 300 = 240 x 40 x 100 = 960,000 transitions); command-line keys still win."""
     from hydra import compose, initialize_config_dir
 
-    from mjx_dlo import train_cli  # registers the structured schema
+    from mjx_dlo import train as train_cli  # registers the structured schema
 
     with initialize_config_dir(config_dir=str(train_cli.CONF), version_base=None):
         paper = compose("config", overrides=["agent=position"])

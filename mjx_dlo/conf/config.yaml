@@ -1,5 +1,5 @@
 # python train.py agent=position num_envs=256        (any field below can be overridden: key=value)
-# Field meanings: mjx_dlo/train.py (TrainConfig) and train.py (RunConfig). The agent group sets the
+# Field meanings: mjx_dlo/ddpg/train.py (TrainConfig) and mjx_dlo/train.py (RunConfig). The agent group sets the
 # environment mode and its episode budget; the ddpg group the update scheme (paper / authors).
 defaults:
   - run_schema

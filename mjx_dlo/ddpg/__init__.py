@@ -7,8 +7,8 @@
     act = ddpg.load_policy("outputs/position/run")             # a saved actor as a jitted act(obs)
 
 Modules: :mod:`~mjx_dlo.ddpg.networks`, :mod:`~mjx_dlo.ddpg.losses`, :mod:`~mjx_dlo.ddpg.replay`,
-:mod:`~mjx_dlo.ddpg.noise`, :mod:`~mjx_dlo.ddpg.checkpoint`. The batched training program is
-:mod:`mjx_dlo.train`.
+:mod:`~mjx_dlo.ddpg.noise`, :mod:`~mjx_dlo.ddpg.checkpoint`; the batched training program,
+:mod:`~mjx_dlo.ddpg.train` (its Hydra CLI: :mod:`mjx_dlo.train`).
 """
 
 from mjx_dlo.ddpg import checkpoint, losses, networks, noise, replay

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_dlo import env as env_lib
-from mjx_dlo import goals as goals_lib
+from mjx_dlo import envs as env_lib
 from mjx_dlo.ddpg.checkpoint import Policy
+from mjx_dlo.envs import goals as goals_lib
 from mjx_dlo.evaluate import metrics
 from mjx_dlo.evaluate.episodes import Episodes, concat_goals, run_episodes, subsample
-from mjx_dlo.scene import SceneModel
+from mjx_dlo.sim.scene import SceneModel
 
 AGENTS = ("ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*")
 #: Other spellings accepted on the command line: ``multiac6-oracle`` needs no quoting in a shell (zsh expands an
@@ -73,7 +73,7 @@ class Suite:
     Args:
       model: the scene.  n_per_zeta: goals per orientation when a set is generated (the paper: 125, 1000 a set).
       goals_per_set: evaluate this many goals of each set, spread evenly (None: all).
-      seed, folder, procedure: goal generation (:func:`mjx_dlo.goals.load_or_generate`).
+      seed, folder, procedure: goal generation (:func:`mjx_dlo.envs.goals.load_or_generate`).
       sets: the test sets to load (default all three).
     """
 
@@ -121,8 +121,8 @@ class Suite:
         return self._envs[key]
 
     def mujoco(self, timestep: float):
-        """MuJoCo's C engine on this scene (:class:`mjx_dlo.mujoco_backend.MujocoBackend`, cached)."""
-        from mjx_dlo.mujoco_backend import MujocoBackend
+        """MuJoCo's C engine on this scene (:class:`mjx_dlo.sim.mujoco.MujocoBackend`, cached)."""
+        from mjx_dlo.sim.mujoco import MujocoBackend
 
         if timestep not in self._refs:
             self._refs[timestep] = MujocoBackend(self.model, timestep=timestep)
@@ -226,12 +226,12 @@ def run_agent(agent: str, trained: dict[str, Trained], suite: Suite, sets=None, 
 
 
 def zeta_tasks(zeta: np.ndarray) -> np.ndarray:
-    """(N,) int the orientation of each goal, ``zeta`` (N, 2) rad, as an index into :data:`mjx_dlo.boxes.ZETAS`
+    """(N,) int the orientation of each goal, ``zeta`` (N, 2) rad, as an index into :data:`mjx_dlo.envs.workspace.ZETAS`
     (zeta = 0: 0), the tasks of the seed statistics."""
-    from mjx_dlo import boxes
+    from mjx_dlo.envs import workspace
 
     z = np.round(np.asarray(zeta, np.float64), 6)
-    known = np.round(boxes.ZETAS, 6)
+    known = np.round(workspace.ZETAS, 6)
     hit = np.all(z[:, None, :] == known[None], axis=-1)
     return np.where(hit.any(axis=1), hit.argmax(axis=1), 0).astype(np.int64)
 

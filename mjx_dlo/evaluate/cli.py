@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_dlo import rewards
+from mjx_dlo.envs import rewards
 from mjx_dlo.evaluate import agents as agents_lib
 from mjx_dlo.evaluate import runs as runs_lib
 

@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_dlo import goals as goals_lib
+from mjx_dlo.envs import goals as goals_lib
+from mjx_dlo.envs.goals import GoalSet, goal_set
 from mjx_dlo.evaluate import metrics
-from mjx_dlo.goals import GoalSet, goal_set
 
 #: Success criteria: ``max`` the paper's (largest feature-point distance below delta), ``reward`` the authors'
 #: code (the agent's reward metric below delta, the environment's ``done``).
@@ -146,9 +146,9 @@ def reset_program(env, with_theta: bool):
 
 def start_states(env, theta: np.ndarray):
     """Episode starts (a batched SimState, n) for start angles theta (n, 3) rad: the arm at home with the gripper
-    turned to theta, settled (:func:`mjx_dlo.goals.start_state`). Run by the program that made the environment's
-    own starts (:func:`mjx_dlo.goals.start_states`), in batches of its size (:func:`mjx_dlo.goals.start_batch` of the
-    orientations), so nothing new is compiled."""
+    turned to theta, settled (:func:`mjx_dlo.envs.goals.start_state`). Run by the program that made the
+    environment's own starts (:func:`mjx_dlo.envs.goals.start_states`), in batches of its size
+    (:func:`mjx_dlo.envs.goals.start_batch` of the orientations), so nothing new is compiled."""
     theta = np.asarray(theta, np.float64).reshape(-1, 3)
     if not env.physical:
         return jax.tree.map(lambda a: jnp.repeat(a[:1], len(theta), 0), env.starts)
@@ -246,7 +246,7 @@ def run_episodes(
     """Run ``act(params, obs)`` (deterministic) once on each goal ``indices`` (N,) of ``env`` for up to ``steps``.
 
     Args:
-      env: an :class:`mjx_dlo.env.Env` (``reset_to``, ``step``, ``step_batch``).
+      env: an :class:`mjx_dlo.envs.Env` (``reset_to``, ``step``, ``step_batch``).
       act: ``act(params, obs (B, obs_size)) -> (B, action_size)``, e.g. ``policy.networks.act``; params: its
         parameters.
       stop: an episode stops stepping once its success metric and max error are both below this (m; rad in

@@ -2,7 +2,7 @@
 
 The paper tested seven real foam bars (``paper.ROBUSTNESS``): materials M1-M4 with square 5 x 5 cm sections and
 M5, a cylinder of 6.5 cm diameter. The scene's bar is a tetrahedral grid of square section
-(:class:`mjx_dlo.scene.SceneParams` has ``width``, no round section), so M5 is simulated as the square of equal
+(:class:`mjx_dlo.sim.scene.SceneParams` has ``width``, no round section), so M5 is simulated as the square of equal
 area: side 6.5 cm * sqrt(pi) / 2 = 5.76 cm (the same axial stiffness and weight; its bending stiffness is
 pi/3 = 1.05 times the cylinder's). Every variant keeps the simulated bar's density (0.2 kg per 1.03 m of a
 5 x 5 cm section), Poisson's ratio and damping; goals are generated on each variant.
@@ -15,7 +15,7 @@ import math
 
 from mjx_dlo import sim
 from mjx_dlo.evaluate import paper
-from mjx_dlo.scene import SceneModel
+from mjx_dlo.sim.scene import SceneModel
 
 #: Side of the square section with the area of the M5 cylinder (6.5 cm diameter), m.
 M5_SQUARE_WIDTH = 0.065 * math.sqrt(math.pi) / 2

@@ -18,8 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mjx_dlo import rewards
 from mjx_dlo.ddpg import checkpoint as ckpt
+from mjx_dlo.envs import rewards
 
 TRAIN_MODES = ("position", "orientation", "ac3", "ac6")
 

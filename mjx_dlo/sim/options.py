@@ -13,7 +13,7 @@ import dataclasses
 import math
 
 #: Longest TCP move (m) and turn (rad) between two sub-steps along a commanded path (the JAX engine's
-#: defaults; MuJoCo's C engine follows the path in steps of its own, ``mjx_dlo.mujoco_backend.MAX_SUBSTEP``).
+#: defaults; MuJoCo's C engine follows the path in steps of its own, ``mjx_dlo.sim.mujoco.MAX_SUBSTEP``).
 MAX_SUBSTEP = 0.01
 MAX_SUBROT = 0.075
 
@@ -36,7 +36,7 @@ class Options:
       xtol_path: Newton tolerance of the intermediate sub-steps, m (1 m: one successful step each, a
         predictor-corrector path).
       max_iter: Newton iteration budget per sub-step.
-      chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.flex.newton_step`).
+      chord: extra Newton steps per Hessian factorisation (:func:`mjx_dlo.sim.statics.newton_step`).
       carry: share of the gripper's first sub-step carried to the bar's top layers by the predictor (0 at the
         clamp; the held vertices always go with the gripper).
       chord_path: the chord steps go on along the path (each judged on its own), rather than all at one

@@ -1,6 +1,6 @@
 """What both engines share: the simulator's state, the reasons a command is rejected, the sub-steps of a
 commanded path, and the checks of a command at the API boundary. :mod:`mjx_dlo.sim` (JAX) and
-:mod:`mjx_dlo.mujoco_backend` (MuJoCo's C engine) both build on it; ``sim`` re-exports every name.
+:mod:`mjx_dlo.sim.mujoco` (MuJoCo's C engine) both build on it; ``sim`` re-exports every name.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_dlo import robot
-from mjx_dlo.scene import SceneModel
-from mjx_dlo.transforms import rotation_error
+from mjx_dlo.sim import robot
+from mjx_dlo.sim.scene import SceneModel
+from mjx_dlo.sim.transforms import rotation_error
 
 #: Reasons a command is rejected, indexed by ``SimState.reason`` (IK reasons, then the simulator's own).
 REASONS = (*robot.REASONS, "no equilibrium")
@@ -23,7 +23,7 @@ class SimState:
     """State of one simulated scene (float64). Batch it with ``jax.vmap``.
 
     Attributes:
-      x: (nvert, 3) bar vertex positions, m (layer-major; see :mod:`mjx_dlo.flex`).
+      x: (nvert, 3) bar vertex positions, m (layer-major; see :mod:`mjx_dlo.sim.flex`).
       v: (nvert, 3) vertex velocities, m/s (zero after a quasi-static control step).
       q: (7,) arm joint angles, rad.
       tcp_pos: (3,) TCP position, m.  tcp_quat: (4,) TCP orientation, wxyz.

@@ -16,7 +16,7 @@ Hessian over the free vertices crosses zero (the push advances in steps, each wa
 the crossing is interpolated linearly).
 
 Linear tetrahedra one element thick lock in bending: the paper's mesh (2 x 2 x 17 nodes) is several times too
-stiff against bending and buckling while its axial stiffness is right. ``python -m mjx_dlo.beam`` prints the
+stiff against bending and buckling while its axial stiffness is right. ``python -m mjx_dlo.sim.beam`` prints the
 table over a ladder of meshes.
 """
 
@@ -30,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_dlo import flex, scene
-from mjx_dlo.scene import SceneModel
+from mjx_dlo.sim import flex, scene, statics
+from mjx_dlo.sim.scene import SceneModel
 
-#: The mesh ladder of ``python -m mjx_dlo.beam``: (section nodes, layers), each step halving the element size.
+#: The mesh ladder of ``python -m mjx_dlo.sim.beam``: (section nodes, layers), each step halving the element size.
 LADDER = ((2, 17), (3, 33), (4, 65))
 
 
@@ -88,7 +88,7 @@ def _weightless(model: SceneModel) -> flex.FlexModel:
 # jitted with the bar as an argument: one program per mesh, shared by every measurement on it
 @jax.jit
 def _solve(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
-    return flex.solve_static(fm, x, held, xtol=1e-11, max_iter=100)[0]
+    return statics.solve_static(fm, x, held, xtol=1e-11, max_iter=100)[0]
 
 
 @jax.jit
@@ -162,7 +162,7 @@ def ladder_table(meshes=LADDER, onset: bool = True) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.beam", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.sim.beam", description=__doc__.split("\n\n")[0])
     ap.add_argument("--meshes", nargs="+", default=[f"{s}x{n}" for s, n in LADDER], metavar="SxL",
                     help="section nodes x layers, e.g. 2x17 3x33 (default the ladder)")
     ap.add_argument("--no-onset", action="store_true", help="stiffness only (the onset needs dense Hessians)")

@@ -11,7 +11,7 @@ Sets: ``seen`` (small goal boxes, the training set), ``unseen`` (medium), ``larg
 125 goals each; ``seen_flat``, ``unseen_flat``, ``large_flat``: the zeta = 0 sets of the authors' AC3 / AC6 protocol
 (1000 goals each); ``val``: the validation set (:data:`VAL_N_PER_ZETA` goals per orientation in the large
 boxes, disjoint from the test sets), on which recipes are chosen. The sets of the default scene ship with the
-package (:data:`SHIPPED`); ``python -m mjx_dlo.goals generate`` makes them, and :func:`load_or_generate`
+package (:data:`SHIPPED`); ``python -m mjx_dlo.envs.goals generate`` makes them, and :func:`load_or_generate`
 makes any other set on first use into the cache folder (``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``).
 """
 
@@ -31,9 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_dlo import boxes, sim
-from mjx_dlo.options import Options
-from mjx_dlo.scene import SceneModel
+from mjx_dlo import sim
+from mjx_dlo.envs import workspace
+from mjx_dlo.sim.options import Options
+from mjx_dlo.sim.scene import SceneModel
 from mjx_dlo.version import SIM_VERSION
 
 FORMAT_VERSION = 1
@@ -142,7 +143,7 @@ def load(path: str | Path, model: SceneModel | None = None) -> GoalSet:
     made_by = int(data["sim_version"]) if "sim_version" in data else None
     if made_by != SIM_VERSION:
         raise ValueError(f"goal set {path} was made by simulator version {made_by}, this mjx_dlo is version "
-                         f"{SIM_VERSION}: its shapes may differ; regenerate it (python -m mjx_dlo.goals generate)")
+                         f"{SIM_VERSION}: its shapes may differ; regenerate it (python -m mjx_dlo.envs.goals generate)")
     if model is not None and str(data["scene_hash"]) != model.scene_hash:
         raise ValueError(f"goal set {path} was made on another scene (hash {str(data['scene_hash'])[:12]}, "
                          f"this scene {model.scene_hash[:12]}): regenerate it for this scene")
@@ -173,7 +174,7 @@ def enable_compile_cache() -> None:
 
 #: The goal sets that ship with the package (the paper's test sets and a validation set, on the default scene),
 #: named as :func:`file_name` names a cached set; :func:`load_or_generate` looks here before the cache.
-SHIPPED = Path(__file__).parent / "pretrained" / "goals"
+SHIPPED = Path(__file__).resolve().parents[1] / "pretrained" / "goals"
 
 
 def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str,
@@ -203,7 +204,7 @@ def options_hash(opt: Options) -> str:
 def start_state(model: SceneModel, zeta: jax.Array) -> sim.SimState:
     """Where an episode starts: the arm at home with the gripper turned to ``zeta`` (2,) rad, settled."""
     s = sim.init(model)
-    return sim.move_tcp(model, s, s.tcp_pos, boxes.tcp_quat(zeta))
+    return sim.move_tcp(model, s, s.tcp_pos, workspace.tcp_quat(zeta))
 
 
 def _straight_steps(start: np.ndarray, waypoints: np.ndarray) -> list[np.ndarray]:
@@ -327,23 +328,23 @@ def generate(
     from tqdm import tqdm
 
     size, kind = SETS[name]
-    zetas = boxes.ZETAS if kind == "zeta" else np.zeros((1, 2))
+    zetas = workspace.ZETAS if kind == "zeta" else np.zeros((1, 2))
     per = n_per_zeta if kind == "zeta" else 8 * n_per_zeta
     rng = np.random.default_rng([seed, list(SETS).index(name)])
     starts = start_states(model, zetas)
-    quats = jax.vmap(boxes.tcp_quat)(jnp.asarray(zetas, jnp.float64))
+    quats = jax.vmap(workspace.tcp_quat)(jnp.asarray(zetas, jnp.float64))
     zeta_of = np.repeat(np.arange(len(zetas)), per)
     bar = tqdm(total=per * len(zetas), desc=f"goals {name}", unit="goal", disable=not progress)
     if procedure == "paths":
         path, plen = pad_paths([p for k, z in enumerate(zetas)
-                                for p in _paths(rng, np.asarray(starts.tcp_pos[k]), boxes.goal_box(z, size), per,
+                                for p in _paths(rng, np.asarray(starts.tcp_pos[k]), workspace.goal_box(z, size), per,
                                                 waypoints)])
         pick = jax.tree.map(lambda a: a[zeta_of], (starts, quats))
         states = _run_paths(model, pick[0], pick[1], path, chunk, bar)
     else:
         # The chains of all orientations advance together, target by target; each target's straight steps
         # are padded to the longest chain's by repeating its end (a control step that stays put).
-        boxes_ = [boxes.goal_box(z, size) for z in zetas]
+        boxes_ = [workspace.goal_box(z, size) for z in zetas]
         targets = np.stack([rng.uniform(b[0], b[1], (per, 3)) for b in boxes_], axis=1)  # (per, zetas, 3)
         s, finals = starts, []
         for t in targets:
@@ -402,7 +403,7 @@ def resolve(
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.goals", description="Generate goal-shape sets.")
+    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.envs.goals", description="Generate goal-shape sets.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="generate goal sets into the cache folder (or --out)")
     g.add_argument("sets", nargs="*", default=list(SETS), help=f"sets to make (default all: {list(SETS)})")

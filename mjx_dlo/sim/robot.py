@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from mjx_dlo.transforms import (
+from mjx_dlo.sim.transforms import (
     mat_to_quat,
     quat_mul,
     quat_to_mat,

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_dlo.transforms import mat_to_quat, rot_x, rot_y, rot_z
+from mjx_dlo.sim.transforms import mat_to_quat, rot_x, rot_y, rot_z
 
 #: The 8 orientations zeta = (x_rot, y_rot), rad, in the order of the authors' goal files.
 ZETAS = np.array(

@@ -1,25 +1,9 @@
-"""Functional environments of the paper's agents, one class per task over a shared base:
-:class:`PositionEnv` (Agent_p), :class:`OrientationEnv` (Agent_o), :class:`ACEnv` (AC3; ``rotate=True``: AC6).
-
-    gs = mjx_dlo.goals.load_or_generate(model, "seen")     # the caller makes or loads the goal set
-    env = mjx_dlo.PositionEnv.build(gs, model, reward="max")
-    env = mjx_dlo.make("position", reward="max", goals="seen")   # the same, by name (the registry)
-    s = env.reset(key)              # pure; jax.vmap(env.reset)(keys) for a batch
-    s = env.step(s, action)         # action in [-1, 1]^3 (or ^6 for AC6)
-    s.obs, s.reward, s.done, s.metrics["max_error"]
-
-The environment object holds only static things (the scene, the goals, the start states); an
-:class:`EnvState` holds everything that changes. ``done`` is the paper's: the goal metric fell below
-``delta``; it masks bootstrapping but does not end the episode (``truncated`` marks the episode length).
-A command outside the episode's pose box is clipped to it; a command the arm cannot follow is skipped and
-counted (``metrics["rejected"]``); a diverged bar is flagged (``metrics["diverged"]``) and the episode's
-start state restored, so no NaN ever leaves ``step``. Observations and rewards are float32.
-"""
+"""What every task's environment shares: :class:`EnvState` and the base :class:`Env` (reset, the physical
+control step, observation, reward), and the action checks."""
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import ClassVar
 
 import jax
@@ -27,10 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_dlo import boxes, rewards, sim
-from mjx_dlo import goals as goals_lib
-from mjx_dlo.goals import ACTION_SCALE, GoalSet
-from mjx_dlo.scene import SceneModel
+from mjx_dlo import sim
+from mjx_dlo.envs import goals as goals_lib
+from mjx_dlo.envs import rewards, workspace
+from mjx_dlo.envs.goals import ACTION_SCALE, GoalSet
+from mjx_dlo.sim.scene import SceneModel
 
 MODES = ("position", "orientation", "ac3", "ac6")
 #: Gripper angle bound about each TCP axis, rad (the authors' roll / pitch / yaw clip around pointing down).
@@ -70,13 +55,13 @@ class Env:
     :class:`GoalSet`) or :func:`make` (by name).
 
     Attributes:
-      reward: metric name (:mod:`mjx_dlo.rewards`).  delta: success threshold of the metric, m (rad for
+      reward: metric name (:mod:`mjx_dlo.envs.rewards`).  delta: success threshold of the metric, m (rad for
       orientation).  episode_length: control steps per episode.
       model: the scene.  goals: the goal set.  starts: the episode start states, one per orientation.
       start_index: (N,) each goal's start state.  start_zetas: (S, 2) the start states' orientations, rad.
-      box: the pose-box rule (:data:`mjx_dlo.boxes.BOX_RULES`).  pose_box: (S, 2, 3) each start's pose box, m.
+      box: the pose-box rule (:data:`mjx_dlo.envs.workspace.BOX_RULES`).  pose_box: (S, 2, 3) each start's pose box, m.
       backend: the engine that settles the bar: None for the JAX engine, or MuJoCo's C engine
-        (:meth:`on` a :class:`mjx_dlo.mujoco_backend.MujocoBackend`).
+        (:meth:`on` a :class:`mjx_dlo.sim.mujoco.MujocoBackend`).
     """
 
     #: The task's name (:data:`MODES`), its action and observation sizes, and whether the bar moves.
@@ -106,32 +91,32 @@ class Env:
     @classmethod
     def build(cls, goals: GoalSet, model: SceneModel | None = None, *, reward: str = "max",
               delta: float | None = None, episode_length: int | None = None, box: str | None = None, **task):
-        """The task's environment on the goal set ``goals`` (made or loaded by the caller: :mod:`mjx_dlo.goals`).
+        """The task's environment on the goal set ``goals`` (made or loaded by the caller: :mod:`mjx_dlo.envs.goals`).
 
         Args:
           goals: the goals, each with its orientation zeta.  model: the scene (default ``sim.load()``); the goal
             set must have been made on it.
-          reward: ``max`` (default), ``mean``, ``sum`` or ``dtw`` (:mod:`mjx_dlo.rewards`).
+          reward: ``max`` (default), ``mean``, ``sum`` or ``dtw`` (:mod:`mjx_dlo.envs.rewards`).
           delta: success threshold (default :attr:`DELTA`).  episode_length: default :attr:`EPISODE_LENGTH`.
-          box: where commands are clipped (:data:`mjx_dlo.boxes.BOX_RULES`; default :meth:`default_box`).
+          box: where commands are clipped (:data:`mjx_dlo.envs.workspace.BOX_RULES`; default :meth:`default_box`).
           task: the task's own fields (``one_shot`` of :class:`OrientationEnv`, ``rotate`` of :class:`ACEnv`).
         """
         if not isinstance(goals, GoalSet):
-            raise TypeError(f"goals must be a GoalSet (mjx_dlo.goals.load_or_generate makes one), got "
+            raise TypeError(f"goals must be a GoalSet (mjx_dlo.envs.goals.load_or_generate makes one), got "
                             f"{type(goals).__name__}")
         rewards.check(reward)
         model = model if model is not None else sim.load()
         zetas = np.asarray(goals.zeta)
         for z in np.unique(np.round(zetas, 6), axis=0):
-            boxes.pose_box(z)  # raises for an orientation without a workspace box
+            workspace.pose_box(z)  # raises for an orientation without a workspace box
         box = box if box is not None else cls.default_box(zetas)
-        if box not in boxes.BOX_RULES:
-            raise ValueError(f"unknown pose-box rule {box!r}; choose from {boxes.BOX_RULES}")
+        if box not in workspace.BOX_RULES:
+            raise ValueError(f"unknown pose-box rule {box!r}; choose from {workspace.BOX_RULES}")
         uniq, start_index = np.unique(np.round(cls.start_zetas_of(zetas), 6), axis=0, return_inverse=True)
         if box == "zeta":
-            pose_box = boxes.pose_boxes(uniq)
+            pose_box = workspace.pose_boxes(uniq)
         else:
-            rule = boxes.UNION_POSE_BOX if box == "union" else boxes.FLAT_POSE_BOX
+            rule = workspace.UNION_POSE_BOX if box == "union" else workspace.FLAT_POSE_BOX
             pose_box = np.repeat(rule[None], len(uniq), 0)
         return cls(
             reward=reward,
@@ -166,9 +151,9 @@ class Env:
         return starts
 
     def on(self, backend) -> Env:
-        """This environment with its bars settled by ``backend`` (a :class:`mjx_dlo.mujoco_backend.MujocoBackend`
+        """This environment with its bars settled by ``backend`` (a :class:`mjx_dlo.sim.mujoco.MujocoBackend`
         on the same scene; None: the JAX engine): the same episodes, observations, rewards and rollouts, only the
-        control step's engine differs (its :meth:`~mjx_dlo.mujoco_backend.MujocoBackend.step_states`). The
+        control step's engine differs (its :meth:`~mjx_dlo.sim.mujoco.MujocoBackend.step_states`). The
         episode starts are made on that engine too."""
         if not self.physical:
             raise ValueError(f"the {self.mode} agent has no bar physics: it has no engine to choose")
@@ -187,7 +172,7 @@ class Env:
             return goals_lib.start_states(self.model, theta)
         uniq, inv = np.unique(np.round(theta, 9), axis=0, return_inverse=True)
         home = jax.vmap(lambda _: sim.init(self.model))(jnp.arange(len(uniq)))
-        quats = jax.vmap(boxes.tcp_quat)(jnp.asarray(uniq))
+        quats = jax.vmap(workspace.tcp_quat)(jnp.asarray(uniq))
         made = self.compiled(("starts",), lambda: jax.jit(self.backend.step_states))(home, home.tcp_pos, quats)
         return jax.tree.map(lambda a: a[np.asarray(inv).reshape(-1)], made)
 
@@ -237,7 +222,7 @@ class Env:
         Args:
           theta: (3,) gripper angles, rad, to start with instead of the task's default (:meth:`start_theta`),
             e.g. Agent_o's output when chaining MultiAC6. Unless ``start`` is given, the bar then starts settled
-            with the gripper at home turned to ``theta`` (:func:`mjx_dlo.goals.start_state`, one control step
+            with the gripper at home turned to ``theta`` (:func:`mjx_dlo.envs.goals.start_state`, one control step
             inside). The pose box stays the goal's.
           start: the simulator state to start from (default: the episode start of the goal's orientation, or
             the one made for ``theta``). Ignored without bar physics (:class:`OrientationEnv`).
@@ -250,7 +235,7 @@ class Env:
             s = start
         elif theta is not None and self.physical:
             home = sim.init(self.model)  # the gripper turned to theta at home (goals.start_state)
-            s = self._move(home, home.tcp_pos, boxes.tcp_quat(jnp.asarray(theta, jnp.float64).reshape(3)))
+            s = self._move(home, home.tcp_pos, workspace.tcp_quat(jnp.asarray(theta, jnp.float64).reshape(3)))
         else:
             s = jax.tree.map(lambda a: a[si], self.starts)
         theta = self.start_theta(zeta) if theta is None else theta
@@ -301,7 +286,7 @@ class Env:
         """A physical step's command: (info, TCP target (3,) m, TCP quaternion (4,) wxyz)."""
         action, info = self._begin(state, action)
         target, info["theta"] = self.command(state.sim.tcp_pos, info["theta"], action, state.info["start_index"])
-        return info, target, boxes.tcp_quat(info["theta"])
+        return info, target, workspace.tcp_quat(info["theta"])
 
     def _begin(self, state: EnvState, action: jax.Array) -> tuple[jax.Array, dict]:
         """A step's start: the cleaned action and the info dict with the state before the step recorded."""
@@ -342,12 +327,12 @@ class Env:
           features: (4, 3) the bar's feature points, m (None without bar physics).  goal: (4, 3) the goal's, m.
         Here (Agent_p, AC3) (30,): [tcp, tcp velocity, features, goal].
         """
-        return _f32_concat(tcp_pos, tcp_pos - prev_tcp, features.reshape(-1), goal.reshape(-1))
+        return f32_concat(tcp_pos, tcp_pos - prev_tcp, features.reshape(-1), goal.reshape(-1))
 
     def errors(self, theta: jax.Array, zeta: jax.Array, features: jax.Array | None,
                goal: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(metric, max error, mean error) (), the success metric (``-reward``) and the errors of a state: the
-        reward's metric (:mod:`mjx_dlo.rewards`) and the largest / mean distance between features (4, 3) and
+        reward's metric (:mod:`mjx_dlo.envs.rewards`) and the largest / mean distance between features (4, 3) and
         goal (4, 3), m."""
         d = rewards.distances(features, goal)
         return rewards.metric(self.reward, features, goal), jnp.max(d), jnp.mean(d)
@@ -366,109 +351,7 @@ class Env:
                         steps=jnp.asarray(steps, jnp.int32))
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class PositionEnv(Env):
-    """Agent_p (MultiAC6's position agent): moves the TCP, the gripper held at the goal's orientation zeta, which
-    every episode starts in (MultiAC6*; MultiAC6 starts it at Agent_o's angles, ``reset_to(theta=...)``)."""
-
-    MODE: ClassVar[str] = "position"
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class ACEnv(Env):
-    """The single-agent baselines: AC3 moves the TCP; with ``rotate`` (AC6) the action also turns the gripper
-    (``ACTION_SCALE`` rad per unit, each angle within +-``THETA_LIMIT``). Episodes start pointing down.
-
-    The default pose box is the union of all orientations' boxes (which cuts no goal out: the paper compares them
-    on the MultiAC6 goal sets), or the authors' zeta = 0 box (``flat``) when every goal has zeta = 0."""
-
-    rotate: bool = False
-
-    @property
-    def mode(self) -> str:
-        return "ac6" if self.rotate else "ac3"
-
-    @property
-    def action_size(self) -> int:
-        return 6 if self.rotate else 3
-
-    @property
-    def observation_size(self) -> int:
-        return 36 if self.rotate else 30
-
-    @classmethod
-    def default_box(cls, zetas: np.ndarray) -> str:
-        return "union" if np.any(zetas != 0) else "flat"
-
-    @classmethod
-    def start_zetas_of(cls, zetas: np.ndarray) -> np.ndarray:
-        return np.zeros_like(zetas)
-
-    def start_theta(self, zeta: jax.Array) -> jax.Array:
-        return jnp.zeros(3)
-
-    def command(self, tcp_pos, theta, action, start_index):
-        target, theta = super().command(tcp_pos, theta, action, start_index)
-        if self.rotate:
-            theta = jnp.clip(theta + ACTION_SCALE * action[3:], -THETA_LIMIT, THETA_LIMIT)
-        return target, theta
-
-    def observe(self, tcp_pos, prev_tcp, theta, prev_theta, zeta, features, goal):
-        """AC3 (30,) as :class:`PositionEnv`; AC6 (36,): [tcp, theta, tcp velocity, theta velocity, features,
-        goal]."""
-        if not self.rotate:
-            return super().observe(tcp_pos, prev_tcp, theta, prev_theta, zeta, features, goal)
-        return _f32_concat(tcp_pos, theta, tcp_pos - prev_tcp, theta - prev_theta, features.reshape(-1),
-                           goal.reshape(-1))
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class OrientationEnv(Env):
-    """Agent_o (MultiAC6's orientation agent): no bar physics; the action turns the gripper's angles by
-    ``ACTION_SCALE`` rad per unit (within +-``THETA_LIMIT``), or, ``one_shot`` (the authors' code), is the
-    angles themselves, in [-1, 1] rad. Success: the RMSE to the goal's zeta under 3 degrees."""
-
-    MODE: ClassVar[str] = "orientation"
-    OBSERVATION_SIZE: ClassVar[int] = 18
-    PHYSICAL: ClassVar[bool] = False
-    DELTA: ClassVar[float] = ORIENTATION_DELTA
-    EPISODE_LENGTH: ClassVar[int] = 100
-
-    one_shot: bool = False
-
-    @classmethod
-    def start_states_of(cls, model: SceneModel, zetas: np.ndarray) -> sim.SimState:
-        return jax.vmap(lambda _: sim.init(model))(jnp.arange(len(zetas)))
-
-    def start_theta(self, zeta: jax.Array) -> jax.Array:
-        return jnp.zeros(3)
-
-    def _step(self, state: EnvState, action: jax.Array) -> EnvState:
-        action, info = self._begin(state, action)
-        info["theta"] = action if self.one_shot else jnp.clip(info["theta"] + ACTION_SCALE * action,
-                                                              -THETA_LIMIT, THETA_LIMIT)
-        no = jnp.zeros((), bool)
-        return self._finish(state.sim, info, state.steps + 1, rejected=no, diverged=no)
-
-    def step_batch(self, states: EnvState, actions: jax.Array, chunk: int = 64, mesh=None) -> EnvState:
-        """``jax.vmap(env.step)``: no bar to settle."""
-        return jax.vmap(self.step)(states, actions)
-
-    def observe(self, tcp_pos, prev_tcp, theta, prev_theta, zeta, features, goal):
-        """(18,): [theta, zeta, goal]."""
-        return _f32_concat(theta, zeta, goal.reshape(-1))
-
-    def errors(self, theta, zeta, features, goal):
-        """All three are the RMSE between theta (3,) and zeta (3,), rad."""
-        err = jnp.sqrt(jnp.mean((theta - zeta) ** 2))
-        return err, err, err
-
-
-#: The task classes by name (what :func:`make` and the checkpoints call them).
-TASKS = {"position": PositionEnv, "orientation": OrientationEnv, "ac3": ACEnv, "ac6": ACEnv}
-
-
-def _f32_concat(*parts) -> jax.Array:
+def f32_concat(*parts) -> jax.Array:
     return jnp.asarray(jnp.concatenate([jnp.asarray(p, jnp.float64) for p in parts]), jnp.float32)
 
 
@@ -486,40 +369,3 @@ def check_action(env: Env, action) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError("the action contains NaN or inf")
     return a
-
-
-def make(
-    mode: str = "position",
-    *,
-    reward: str = "max",
-    goals: str | Path | GoalSet | None = None,
-    delta: float | None = None,
-    episode_length: int | None = None,
-    one_shot: bool = False,
-    model: SceneModel | None = None,
-    seed: int = 0,
-    n_per_zeta: int = 125,
-    goal_folder: str | Path | None = None,
-    progress: bool = True,
-    box: str | None = None,
-) -> Env:
-    """An environment by name (the registry face of the task classes, :data:`TASKS`).
-
-    Args:
-      mode: ``position`` (:class:`PositionEnv`), ``orientation`` (:class:`OrientationEnv`), ``ac3`` or ``ac6``
-        (:class:`ACEnv`, ``rotate`` for ac6).
-      reward, delta, episode_length, box: as :meth:`Env.build`.
-      goals: a set name (default ``seen``), a file path, or a :class:`GoalSet` (:func:`mjx_dlo.goals.resolve`).
-      one_shot: orientation only: the authors' variant, gripper angles = action (rad).
-      model: the scene (default ``sim.load()``).
-      seed, n_per_zeta, goal_folder, progress: goal generation settings when ``goals`` is a set name.
-    """
-    if mode not in TASKS:
-        raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
-    if one_shot and mode != "orientation":
-        raise ValueError(f"one_shot is an option of the orientation agent, not of {mode!r}")
-    rewards.check(reward)
-    model = model if model is not None else sim.load()
-    gs = goals_lib.resolve(model, goals, seed=seed, n_per_zeta=n_per_zeta, folder=goal_folder, progress=progress)
-    task = {"one_shot": bool(one_shot)} if mode == "orientation" else {"rotate": True} if mode == "ac6" else {}
-    return TASKS[mode].build(gs, model, reward=reward, delta=delta, episode_length=episode_length, box=box, **task)

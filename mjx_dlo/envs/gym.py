@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from mjx_dlo import env as env_lib
+from mjx_dlo import envs as env_lib
 
 #: Gymnasium ids: id -> the mode of :func:`mjx_dlo.make` (registered on ``import mjx_dlo``).
 IDS = {"mjx_dlo/Position-v0": "position", "mjx_dlo/Orientation-v0": "orientation", "mjx_dlo/AC3-v0": "ac3",
@@ -33,8 +33,8 @@ def register() -> None:
     :class:`DloVectorEnv`); keyword arguments of ``make`` go to :func:`mjx_dlo.make`."""
     for name, mode in IDS.items():
         if name not in gym.registry:
-            gym.register(name, entry_point="mjx_dlo.gym:DloEnv", vector_entry_point="mjx_dlo.gym:DloVectorEnv",
-                         kwargs={"mode": mode})
+            gym.register(name, entry_point="mjx_dlo.envs.gym:DloEnv",
+                         vector_entry_point="mjx_dlo.envs.gym:DloVectorEnv", kwargs={"mode": mode})
 
 
 def _spaces(env: env_lib.Env) -> tuple[gym.spaces.Box, gym.spaces.Box]:
@@ -55,7 +55,7 @@ def _masked(info: dict, mask: np.ndarray) -> dict:
 
 class DloEnv(gym.Env):
     """One environment of :func:`mjx_dlo.make` as a ``gymnasium.Env``. Arguments as :func:`mjx_dlo.make`,
-    or ``env=`` an already built :class:`mjx_dlo.env.Env`."""
+    or ``env=`` an already built :class:`mjx_dlo.envs.Env`."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 

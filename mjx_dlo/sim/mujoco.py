@@ -24,9 +24,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_dlo import options, robot, scene, simstate
-from mjx_dlo.scene import SceneModel
-from mjx_dlo.transforms import mat_to_quat
+from mjx_dlo.sim import options, robot, scene, types
+from mjx_dlo.sim.scene import SceneModel
+from mjx_dlo.sim.transforms import mat_to_quat
 
 #: Armature given to the arm's joints so that the bar's reaction cannot move the (kinematic) arm, kg m^2.
 ARM_ARMATURE = 1e9
@@ -150,7 +150,7 @@ class MujocoBackend:
         self._threads = threads or os.cpu_count() or 1
         self._ik = jax.jit(lambda q, p, r: robot.ik(model.arm, q, p, r))
         self._path = (max_substep, max_subrot, max_substeps)
-        self._nsub = jax.jit(lambda q0, q1: simstate.joint_path_substeps(model, q0, q1, *self._path))
+        self._nsub = jax.jit(lambda q0, q1: types.joint_path_substeps(model, q0, q1, *self._path))
 
     # ------------------------------------------------------------------ state
     def _data(self) -> mujoco.MjData:
@@ -166,7 +166,7 @@ class MujocoBackend:
                                self._dofs)
         return MjState(qpos=qpos, qvel=qvel)
 
-    def from_sim(self, state: simstate.SimState) -> MjState:
+    def from_sim(self, state: types.SimState) -> MjState:
         """The MuJoCo state equal to a JAX :class:`mjx_dlo.sim.SimState`."""
         qpos, qvel = to_mujoco(self.model, np.asarray(state.x), np.asarray(state.v), np.asarray(state.q), self._dofs)
         return MjState(qpos=qpos, qvel=qvel)
@@ -218,7 +218,7 @@ class MujocoBackend:
 
     def move_tcp(self, state: MjState, pos, quat) -> MjState:
         """Move the TCP to ``pos`` (3,) m, ``quat`` (4,) wxyz along the joint-space path and settle."""
-        pos, quat = simstate.check_command(pos, quat)
+        pos, quat = types.check_command(pos, quat)
         d = self._data()
         q0 = state.qpos[self.arm_qpos]
         res, n = self.joint_path(q0, pos, quat)
@@ -247,7 +247,7 @@ class MujocoBackend:
         return n + self._settle(d)
 
     # ------------------------------------------------------------------ the same step on SimState (jit-able)
-    def step_states(self, states: simstate.SimState, pos: jax.Array, quat: jax.Array) -> simstate.SimState:
+    def step_states(self, states: types.SimState, pos: jax.Array, quat: jax.Array) -> types.SimState:
         """:func:`mjx_dlo.sim.move_tcp_batch` on MuJoCo's C engine: the control step of a batch of JAX
         :class:`~mjx_dlo.sim.SimState` (leading axis; ``pos`` (n, 3) m, ``quat`` (n, 4) wxyz), traceable, so an
         environment steps its bars on either engine inside one jitted rollout (``Env.on(backend)``).
@@ -259,7 +259,7 @@ class MujocoBackend:
         and is flagged ``diverged``. ``iterations`` counts mj_steps; ``residual`` is not measured (0)."""
         arm = self.model.arm
         res = jax.vmap(lambda q, p, r: robot.ik(arm, q, p, r))(states.q, pos, quat)
-        n = jax.vmap(lambda q0, q1: simstate.joint_path_substeps(self.model, q0, q1, *self._path))(states.q, res.q)
+        n = jax.vmap(lambda q0, q1: types.joint_path_substeps(self.model, q0, q1, *self._path))(states.q, res.q)
         n = jnp.where(res.ok, n, 0).astype(jnp.int32)
         b = states.x.shape[0]
         shapes = (jax.ShapeDtypeStruct(states.x.shape, jnp.float64), jax.ShapeDtypeStruct(states.v.shape, jnp.float64),
@@ -270,7 +270,7 @@ class MujocoBackend:
         keep = lambda new, old: jnp.where(applied.reshape((b,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
         q = keep(res.q, states.q)
         tcp_pos, tcp_rot = jax.vmap(lambda qq: robot.tcp_pose(arm, qq))(q)
-        return simstate.SimState(
+        return types.SimState(
             x=keep(x, states.x), v=keep(v, states.v), q=q, tcp_pos=tcp_pos,
             tcp_quat=jax.vmap(mat_to_quat)(tcp_rot), rejected=~applied,
             reason=jnp.where(res.ok, jnp.where(applied, 0, len(robot.REASONS)), res.reason).astype(jnp.int32),
@@ -297,7 +297,7 @@ class MujocoBackend:
 
     def move_tcp_batch(self, states: list[MjState], pos, quat) -> list[MjState]:
         """:meth:`move_tcp` for many environments at once, on ``threads`` threads. pos (n, 3), quat (n, 4)."""
-        pos, quat = simstate.check_command(pos, quat, (len(states),))
+        pos, quat = types.check_command(pos, quat, (len(states),))
         with cf.ThreadPoolExecutor(self._threads) as pool:
             return list(pool.map(self.move_tcp, states, pos, quat))
 

@@ -23,10 +23,10 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from mjx_dlo import flex, robot
-from mjx_dlo.options import Options
+from mjx_dlo.sim import flex, robot
+from mjx_dlo.sim.options import Options
 
-ASSETS = Path(__file__).resolve().parent / "assets"
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
 #: Bar geometry of the paper (REFERENCE.md): top 2.4 cm above the home TCP, axis at x = 0.554, y = 0.
 BAR_TOP_Z = 0.545
@@ -210,8 +210,8 @@ class SceneModel:
     """Everything the JAX engine needs about one scene variant (an immutable pytree).
 
     Attributes:
-      flex: the bar (:class:`mjx_dlo.flex.FlexModel`).
-      arm: the Panda's kinematic chain (:class:`mjx_dlo.robot.Arm`).
+      flex: the bar (:class:`mjx_dlo.sim.flex.FlexModel`).
+      arm: the Panda's kinematic chain (:class:`mjx_dlo.sim.robot.Arm`).
       features: how feature points are computed (:class:`Features`).
       held_local: (n_per, 3) gripper-held vertices in the TCP frame, m.
       home_q: (7,) the home joint configuration, rad.
@@ -220,7 +220,7 @@ class SceneModel:
         field ``compiled``, a :class:`CompiledScene`).
       vert_order: (nvert,) MuJoCo flex vertex index of each JAX vertex (static numpy).
       scene_hash: sha256 of the compiled scene's MJCF (static), for data files made on this scene.
-      opt: how a control step follows its path and settles the bar (:class:`mjx_dlo.options.Options`,
+      opt: how a control step follows its path and settles the bar (:class:`mjx_dlo.sim.options.Options`,
         static): ``model.replace(opt=sim.CONVERGED_PATH)``.
     """
 
@@ -364,7 +364,7 @@ def load(
     Args:
       params: a :class:`SceneParams`; keyword overrides (``length=1.2, young=0.59e6, ...``) replace fields.
       scene_path: another scene MJCF (must include a ``dlo.xml`` with a ``<flexcomp>`` and the Panda).
-      opt: the control step's options (default :class:`mjx_dlo.options.Options`).
+      opt: the control step's options (default :class:`mjx_dlo.sim.options.Options`).
     Raises:
       FileNotFoundError: the MJCF path does not exist.  ValueError: bad parameters or MJCF.
     """
