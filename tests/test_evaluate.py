@@ -147,6 +147,51 @@ def tiny(tmp_path_factory, model):
     return root
 
 
+class _Programs:
+    """What the program cache needs of an environment: its ``programs`` and the real :meth:`Env.compiled`."""
+
+    compiled = mjx_dlo.envs.Env.compiled
+
+    def __init__(self):
+        self.programs = {}
+
+
+def _mappings() -> int:
+    with open("/proc/self/maps") as f:
+        return sum(1 for _ in f)
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux's /proc/self/maps")
+def test_rollout_programs_are_shared_across_seeds_and_released():
+    """Every seed of one architecture shares one rollout program per environment, and :func:`episodes.release`
+    frees the executables: a run of every table would otherwise pass Linux's vm.max_map_count."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_dlo.ddpg.networks import make_networks
+    from mjx_dlo.evaluate import episodes
+
+    env = _Programs()
+    seed0, seed1, wider = (make_networks(30, 3, h) for h in ((16, 16), (16, 16), (32, 32)))
+    run = episodes.rollout_program(env, seed0.act, 2)
+    assert episodes.rollout_program(env, seed1.act, 2) is run
+    assert episodes.rollout_program(env, wider.act, 2) is not run
+    assert episodes.rollout_program(env, seed0.act, 3) is not run
+
+    def many_kernels(x):
+        for i in range(60):
+            x = jnp.sort(jnp.cos(x) * (i + 1.0)) + jnp.cumsum(x)
+        return x
+
+    before = _mappings()
+    env.compiled(("big",), lambda: jax.jit(many_kernels))(jnp.ones(1000)).block_until_ready()
+    compiled = _mappings()
+    assert compiled > before + 50
+    episodes.release([env])
+    assert env.programs == {}
+    assert _mappings() < compiled - (compiled - before) // 2
+
+
 def read_csv(path: Path) -> list[dict]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))

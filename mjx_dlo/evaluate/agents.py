@@ -23,7 +23,7 @@ from mjx_dlo import envs as env_lib
 from mjx_dlo.ddpg.checkpoint import Policy
 from mjx_dlo.envs import goals as goals_lib
 from mjx_dlo.evaluate import metrics
-from mjx_dlo.evaluate.episodes import Episodes, concat_goals, run_episodes, subsample
+from mjx_dlo.evaluate.episodes import Episodes, concat_goals, release, run_episodes, subsample
 from mjx_dlo.sim.scene import SceneModel
 
 AGENTS = ("ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*")
@@ -127,6 +127,11 @@ class Suite:
         if timestep not in self._refs:
             self._refs[timestep] = MujocoBackend(self.model, timestep=timestep)
         return self._refs[timestep]
+
+    def release(self) -> None:
+        """Free the compiled programs of this suite's environments (:func:`mjx_dlo.evaluate.episodes.release`);
+        the environments stay and compile again when next used."""
+        release(self._envs.values())
 
     def on_mujoco(self, env: env_lib.Env, timestep: float) -> env_lib.Env:
         """``env`` with MuJoCo's C engine (timestep ``timestep``) settling its bars (``env.on``, kept with ``env``)."""

@@ -164,6 +164,7 @@ class Run:
                         self._keep_picture(agent, eps)
                     if agent == "multiac6" and b == "jax":
                         self.chained += list(eps.values())
+        self.suite.release()
         notes = [self._subsample_note(self.suite)]
         if "mujoco" in self.opts:
             notes.append(f"mujoco: MuJoCo's C engine (timestep {self.args.mujoco_timestep:g} s, settled until the "
@@ -182,6 +183,7 @@ class Run:
                 eps = agents_lib.run_agent("multiac6*", trained, self.suite, opts=opts, position_slot=f"position:{r}")
                 for s, ep in eps.items():
                     results.setdefault(r, {}).setdefault(s, []).append(ep)
+        self.suite.release()
         t = tables.rewards_table(results, self.args.deltas, self.args.success, [self._subsample_note(self.suite)])
         self._emit(t, lambda p: tables.sr_bars(t.rows, tables.reward_label, lambda r: r["reward"], p, t.title))
 
@@ -209,6 +211,7 @@ class Run:
                 for s in self.suite.sets:
                     eps.setdefault(s, []).append(ep.take(np.arange(start, start + len(index[s]))))
                     start += len(index[s])
+            self.suite.release()
             t = tables.orientation_table(eps, one_shot, [self._subsample_note(self.suite, episodes=False)], steps)
             self._emit(t, lambda p, t=t, steps=steps: tables.orientation_bars(t.rows, p, steps))
 
@@ -228,6 +231,7 @@ class Run:
             if v is robustness.TRAINING_BAR:
                 self.chained += eps
                 trained_bar = suite
+            suite.release()
             results.append((v.fields(), eps))
         notes = [f"{a.robust_set} goals, {a.robust_n_per_zeta} per orientation, generated on each bar"
                  + (f", {a.goals_per_set} evaluated" if a.goals_per_set else "") + ".",
@@ -242,6 +246,7 @@ class Run:
                                         theta_fn=agents_lib.perturbed_zeta(float(np.deg2rad(err)), seed=a.goal_seed))
                    [a.robust_set] for t in self.sets(agents_lib.NEEDS["multiac6*"])]
             sweep.append((err, eps))
+        trained_bar.release()
         z = tables.zeta_error_table(sweep, self.chained, delta, a.success, notes=[self._subsample_note(trained_bar)])
         self._emit(z, lambda p: tables.zeta_error_plot(z.rows, p))
 

@@ -130,9 +130,36 @@ def subsample(n: int, k: int | None) -> np.ndarray:
 # --------------------------------------------------------------------------- jitted programs
 
 def cached(env, key, make):
-    """The program ``make()`` built once per ``key`` for ``env``: kept on the environment (``env.compiled``),
-    so it lives as long as the environment does; rebuilt on every call for an environment without that cache."""
+    """The program ``make()`` built once per ``key`` for ``env``: kept on the environment (``env.compiled``)
+    until :func:`release`; rebuilt on every call for an environment without that cache."""
     return env.compiled(key, make) if hasattr(env, "compiled") else make()
+
+
+def release(envs) -> None:
+    """Free the compiled programs of ``envs`` and JAX's caches of compiled executables.
+
+    Each rollout program is one CPU executable of about 1,500 memory mappings: a run that keeps every table's
+    programs alive (a few dozen) passes Linux's default ``vm.max_map_count`` (65,530) and LLVM then fails with
+    "Cannot allocate memory". The tables call this once they are done with their environments."""
+    import gc
+
+    for env in envs:
+        getattr(env, "programs", {}).clear()
+    jax.clear_caches()
+    gc.collect()
+
+
+def act_key(act):
+    """What identifies the function ``act`` for the program cache: a bound method by (function, owner value), so
+    ``networks.act`` of equal :class:`mjx_dlo.ddpg.Networks` (every seed of one architecture) shares one program."""
+    owner = getattr(act, "__self__", None)
+    if owner is not None:
+        try:
+            hash(owner)
+        except TypeError:
+            return act
+        return (act.__func__, owner)
+    return act
 
 
 def reset_program(env, with_theta: bool):
@@ -209,8 +236,7 @@ def rollout_program(env, act, steps: int, chunk: int = 64):
         _, _, tr, _, stopped_at, rej, div = jax.lax.while_loop(cond, body, init)
         return {**tr, "stop": stopped_at, "rejected": rej, "diverged": div}
 
-    # keyed by ``act`` itself: a bound method compares equal to the same method of the same object
-    return cached(env, ("rollout", act, int(steps), int(chunk)), lambda: jax.jit(run))
+    return cached(env, ("rollout", act_key(act), int(steps), int(chunk)), lambda: jax.jit(run))
 
 
 def _batches(n: int, batch: int):
