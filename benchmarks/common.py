@@ -53,9 +53,11 @@ def env_mesh(devices: int):
 
 
 def mesh_params(mesh: str) -> dict:
-    """``NxL`` -> the scene overrides of that bar mesh (``section_nodes=N, layers=L``; ``sim.load(**...)``)."""
-    n, layers = (int(v) for v in mesh.lower().split("x"))
-    return {"section_nodes": n, "layers": layers}
+    """``NxL`` or a mesh name (``paper``, ``fine``) -> the scene overrides of that bar mesh (``section_nodes=N,
+    layers=L``; ``sim.load(**...)``, :func:`mjx_dlo.sim.scene.mesh_overrides`)."""
+    from mjx_dlo.sim.scene import mesh_overrides
+
+    return mesh_overrides(mesh)
 
 
 def check_mesh(mesh: str) -> str:
@@ -68,7 +70,7 @@ def check_mesh(mesh: str) -> str:
     try:
         dataclasses.replace(SceneParams(), **mesh_params(mesh)).resolved()
     except ValueError as e:
-        raise argparse.ArgumentTypeError(f"{mesh!r}: expected NxL, e.g. 3x33 ({e})") from None
+        raise argparse.ArgumentTypeError(f"{mesh!r}: expected a mesh name or NxL, e.g. fine or 3x33 ({e})") from None
     return mesh
 
 

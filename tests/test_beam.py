@@ -34,12 +34,37 @@ def test_the_papers_mesh_locks_in_bending(coarse):
     onset = beam.buckling_onset(coarse["model"], step=2e-3)
     assert 3.5 < onset["load"] / coarse["theory"].euler_load < 4.5, onset
     assert 0.030 < onset["drop"] < 0.036, onset
+    # the linearised onset (no path followed) agrees with the path's instability on this symmetric mesh
+    linear = beam.linear_buckling(coarse["model"])
+    assert linear["drop"] == pytest.approx(onset["drop"], rel=0.05), (linear, onset)
+    assert linear["load"] == pytest.approx(onset["load"], rel=0.05), (linear, onset)
 
 
 def test_refining_the_mesh_converges_to_beam_theory(coarse):
-    """Halving the elements (3 x 3 x 33 nodes) cuts the lateral stiffness's excess over 12 E I / L^3 about
-    4-fold (second order in the element size)."""
-    fine = scene.load(section_nodes=3, layers=33)
+    """Halving the elements (3 x 3 x 33 nodes) cuts the excess over beam theory about 4-fold (second order in
+    the element size), of the lateral stiffness over 12 E I / L^3 and of the linearised buckling load over
+    Euler's; the onset comes after about 1.4 cm of push instead of 3.2 cm."""
+    fine = scene.load(mesh="3x33")
+    th = beam.theory(fine)
     k_c, k_f = coarse["k"]["lateral"], beam.stiffness(fine)["lateral"]
-    exact = beam.theory(fine).lateral
-    assert k_f > exact and 3.0 < (k_c - exact) / (k_f - exact) < 5.0
+    assert k_f > th.lateral and 3.0 < (k_c - th.lateral) / (k_f - th.lateral) < 5.0
+    p_c = beam.linear_buckling(coarse["model"])["load"] / th.euler_load - 1.0
+    onset = beam.linear_buckling(fine)
+    p_f = onset["load"] / th.euler_load - 1.0
+    assert p_f > 0.0 and 3.0 < p_c / p_f < 5.0, (p_c, p_f)
+    assert 0.013 < onset["drop"] < 0.016, onset
+
+
+def test_mesh_names():
+    """``sim.load(mesh=...)``: the named meshes and NxL, with the layer spacing following the bar's length."""
+    assert scene.mesh_overrides("paper") == {"section_nodes": 2, "layers": 17}
+    assert scene.mesh_overrides("fine") == {"section_nodes": 4, "layers": 65}
+    assert scene.mesh_overrides("FINE", length=0.515) == {"section_nodes": 4, "layers": 33}
+    assert scene.mesh_overrides("3x33") == {"section_nodes": 3, "layers": 33}
+    for bad in ("coarse", "3x", "axb"):
+        with pytest.raises(ValueError, match="unknown mesh"):
+            scene.mesh_overrides(bad)
+    with pytest.raises(ValueError, match="not both"):
+        scene.load(mesh="fine", layers=17)
+    with pytest.raises(ValueError, match="section_nodes"):
+        scene.load(mesh="9x17")

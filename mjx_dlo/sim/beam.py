@@ -11,9 +11,9 @@ modulus E apply:
   a shortening of P L / (E A).
 
 Measured: the stiffnesses from central differences of the gripper's force (+-1 mm), and the buckling onset as the
-push at which the straight equilibrium stops being stable, i.e. the smallest eigenvalue of the potential's
-Hessian over the free vertices crosses zero (the push advances in steps, each warm-started from the last, and
-the crossing is interpolated linearly).
+push at which the straight equilibrium stops being stable, i.e. the potential's Hessian over the free vertices
+stops being positive definite (its block Cholesky factorisation fails; the push advances in steps, each
+warm-started from the last, and the crossing is bisected).
 
 Linear tetrahedra one element thick lock in bending: the paper's mesh (2 x 2 x 17 nodes) is several times too
 stiff against bending and buckling while its axial stiffness is right. ``python -m mjx_dlo.sim.beam`` prints the
@@ -33,8 +33,9 @@ import numpy as np
 from mjx_dlo.sim import flex, scene, statics
 from mjx_dlo.sim.scene import SceneModel
 
-#: The mesh ladder of ``python -m mjx_dlo.sim.beam``: (section nodes, layers), each step halving the element size.
-LADDER = ((2, 17), (3, 33), (4, 65))
+#: The mesh ladder of ``python -m mjx_dlo.sim.beam`` (``NxL`` or names of :data:`mjx_dlo.sim.scene.MESHES`): the
+#: section split into 1, 2 and 3 elements, the layer spacing halved at each step.
+LADDER = ("2x17", "3x33", "4x65")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,64 +123,165 @@ def stiffness(model: SceneModel, move: float = 1e-3) -> dict[str, float]:
     return out
 
 
-def buckling_onset(model: SceneModel, step: float = 1e-3, limit: float = 0.08) -> dict[str, float]:
+@jax.jit
+def _stable(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
+    """Whether the potential's Hessian over the free vertices is positive definite at ``x``: its block Cholesky
+    factor (:func:`mjx_dlo.sim.statics.newton_factor`, unshifted) has no NaN. A factorisation, not a dense
+    eigen-decomposition, so it costs what a Newton step does on any mesh."""
+    inv, ms = statics.newton_factor(fm, x, jnp.float64(0.0))
+    return jnp.all(jnp.isfinite(inv)) & jnp.all(jnp.isfinite(ms))
+
+
+def buckling_onset(model: SceneModel, step: float = 1e-3, limit: float = 0.08, tol: float = 1e-4,
+                   rest_eigenvalue: bool = True) -> dict[str, float]:
     """The straight push at which the weightless bar's straight equilibrium turns unstable.
 
+    The push advances by ``step`` m (each solve warm-started from the last) until the Hessian over the free
+    vertices stops being positive definite (:func:`_stable`), then the crossing is bisected to ``tol`` m.
+
     Returns ``drop`` (m), ``load`` (N, the gripper's push there) and ``lowest_at_rest`` (the smallest Hessian
-    eigenvalue of the bar at rest, N/m). NaN when it is still stable after ``limit`` m."""
+    eigenvalue of the bar at rest, N/m, from a dense eigen-decomposition; NaN unless ``rest_eigenvalue``). NaN
+    drop and load when it is still stable after ``limit`` m."""
     fm = _weightless(model)
     held = fm.x0[fm.held]
-    x, prev = fm.x0, None
-    rest = float(_lowest(fm, fm.x0))
-    for k in range(int(round(limit / step)) + 1):
-        drop = k * step
-        x = _solve(fm, x, held.at[:, 2].add(-drop))
-        lam, load = float(_lowest(fm, x)), -float(_grip(fm, x)[2])
-        if lam <= 0.0 and prev is not None:
-            w = prev[1] / (prev[1] - lam)
-            return {"drop": prev[0] + w * (drop - prev[0]), "load": prev[2] + w * (load - prev[2]),
-                    "lowest_at_rest": rest}
-        prev = (drop, lam, load)
-    return {"drop": float("nan"), "load": float("nan"), "lowest_at_rest": rest}
+    rest = float(_lowest(fm, fm.x0)) if rest_eigenvalue else float("nan")
+
+    def solve(x, drop):
+        return _solve(fm, x, held.at[:, 2].add(-drop))
+
+    x, lo = fm.x0, 0.0
+    hi = None
+    for k in range(1, int(round(limit / step)) + 1):
+        y = solve(x, k * step)
+        if not bool(_stable(fm, y)):
+            hi = k * step
+            break
+        x, lo = y, k * step
+    if hi is None:
+        return {"drop": float("nan"), "load": float("nan"), "lowest_at_rest": rest}
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        y = solve(x, mid)
+        if bool(_stable(fm, y)):
+            x, lo = y, mid
+        else:
+            hi = mid
+    return {"drop": 0.5 * (lo + hi), "load": -float(_grip(fm, x)[2]), "lowest_at_rest": rest}
+
+
+@jax.jit
+def _blocks(fm: flex.FlexModel, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return flex.hessian_blocks(fm, x, 1.0)
+
+
+@jax.jit
+def _definite(diag: jax.Array, upper: jax.Array) -> jax.Array:
+    inv, ms = flex.block_cholesky(diag, upper)
+    return jnp.all(jnp.isfinite(inv)) & jnp.all(jnp.isfinite(ms))
+
+
+def linear_buckling(model: SceneModel, probe: float = 1e-3, limit: float = 0.08, tol: float = 1e-5) -> dict:
+    """The linearised buckling onset of the weightless bar under a straight push (as Euler's load is).
+
+    The Hessian over the free vertices is taken at rest (K_0) and after a ``probe`` m push (K_0 + G probe, G
+    the geometric stiffness per metre of push); the onset is the smallest push d with K_0 + G d not positive
+    definite (its block Cholesky factorisation fails), bisected to ``tol`` m. Unlike :func:`buckling_onset`
+    it follows no equilibrium path, so it also sees the bifurcation of meshes whose tetrahedra are not
+    symmetric about the axis (their pushed bar bends from the start and never crosses an instability).
+
+    Returns ``drop`` (m) and ``load`` (N: the gripper's push after ``probe`` scaled to ``drop``); NaN when K_0 +
+    G d is still positive definite at ``limit`` m."""
+    fm = _weightless(model)
+    held = fm.x0[fm.held]
+    x1 = _solve(fm, fm.x0, held.at[:, 2].add(-probe))
+    d0, u0 = _blocks(fm, fm.x0)
+    d1, u1 = _blocks(fm, x1)
+
+    def definite(drop):
+        w = drop / probe
+        return bool(_definite(d0 + w * (d1 - d0), u0 + w * (u1 - u0)))
+
+    if definite(limit):
+        return {"drop": float("nan"), "load": float("nan")}
+    lo, hi = 0.0, limit
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if definite(mid) else (lo, mid)
+    drop = 0.5 * (lo + hi)
+    return {"drop": drop, "load": -float(_grip(fm, x1)[2]) * drop / probe}
 
 
 def ladder_table(meshes=LADDER, onset: bool = True) -> list[dict]:
     """One row per mesh: stiffness and buckling onset against theory (ratios), and the seconds it took."""
     rows = []
-    for sec, layers in meshes:
+    for mesh in meshes:
         t0 = time.perf_counter()
-        model = scene.load(section_nodes=sec, layers=layers)
+        model = scene.load(mesh=mesh)
+        sec, layers = model.params.section_nodes, model.params.layers
         th = theory(model)
         k = stiffness(model)
         row = {"mesh": f"{sec}x{sec}x{layers}", "vertices": int(model.flex.x0.shape[0]),
                "axial / EA/L": k["axial"] / th.axial, "lateral / 12EI/L^3": k["lateral"] / th.lateral}
         if onset:
-            b = buckling_onset(model)
+            b = linear_buckling(model)
             row.update({"onset drop mm": 1e3 * b["drop"], "onset load / Euler": b["load"] / th.euler_load})
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
     return rows
 
 
+def convergence_plot(rows: list[dict], path) -> None:
+    """Log-log plot of each mesh's excess over beam theory (lateral stiffness, linearised buckling load) against
+    the elements across the section, with the second-order fit through the finest mesh and the 5 % / 10 %
+    targets; ``rows`` from :func:`ladder_table`."""
+    from matplotlib.figure import Figure
+
+    across = np.array([int(r["mesh"].split("x")[0]) - 1 for r in rows], float)
+    fig = Figure(figsize=(5.5, 3.8))
+    ax = fig.subplots()
+    n = np.linspace(1.0, 12.0, 50)
+    for key, label, target in (("lateral / 12EI/L^3", "lateral stiffness / 12 EI/L^3 - 1", 0.05),
+                               ("onset load / Euler", "buckling load / Euler - 1", 0.10)):
+        if key not in rows[0]:
+            continue
+        excess = np.array([r[key] for r in rows]) - 1.0
+        (line,) = ax.loglog(across, excess, "o-", label=label)
+        ax.loglog(n, excess[-1] * (across[-1] / n) ** 2, ":", color=line.get_color(), lw=1)
+        ax.axhline(target, color=line.get_color(), lw=0.8, ls="--")
+    ax.set_xlabel("linear tetrahedra across the section (layers refined alike)")
+    ax.set_ylabel("excess over beam theory")
+    ax.set_title("The bar against beam theory (dotted: second order)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.sim.beam", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--meshes", nargs="+", default=[f"{s}x{n}" for s, n in LADDER], metavar="SxL",
-                    help="section nodes x layers, e.g. 2x17 3x33 (default the ladder)")
-    ap.add_argument("--no-onset", action="store_true", help="stiffness only (the onset needs dense Hessians)")
+    ap.add_argument("--meshes", nargs="+", default=list(LADDER), metavar="MESH",
+                    help="section nodes x layers (e.g. 2x17 3x33) or mesh names (paper, fine); default the ladder")
+    ap.add_argument("--no-onset", action="store_true", help="stiffness only")
+    ap.add_argument("--plot", metavar="PNG", help="write the convergence plot (convergence_plot) here")
     args = ap.parse_args(argv)
-    try:
-        meshes = [tuple(int(v) for v in m.lower().split("x")) for m in args.meshes]
-        if any(len(m) != 2 for m in meshes):
-            raise ValueError
-    except ValueError:
-        ap.error(f"meshes are SECTIONxLAYERS, e.g. 3x33; got {' '.join(args.meshes)}")
+    for m in args.meshes:
+        try:
+            scene.SceneParams(**scene.mesh_overrides(m)).resolved()
+        except ValueError as e:
+            ap.error(str(e))
+    meshes = args.meshes
     m = scene.load()
     th = theory(m)
     print(f"theory (L = {th.length:.3f} m, b = {th.width:.3f} m, E = {th.young:.3g} Pa): EA/L = {th.axial:.1f} N/m, "
           f"12EI/L^3 = {th.lateral:.2f} N/m, Euler load {th.euler_load:.1f} N after {1e3 * th.euler_drop:.2f} mm",
           flush=True)
-    for row in ladder_table(meshes, onset=not args.no_onset):
+    rows = []
+    for mesh in meshes:
+        row = ladder_table([mesh], onset=not args.no_onset)[0]
         print("  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()), flush=True)
+        rows.append(row)
+    if args.plot:
+        convergence_plot(rows, args.plot)
+        print(f"plot: {args.plot}")
     return 0
 
 

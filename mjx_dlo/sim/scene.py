@@ -37,6 +37,33 @@ FEATURE_FRACTIONS = (0.25, 0.5, 0.75, 0.9656 / 1.03)
 MARKER_OFFSET = 0.007
 
 
+#: The paper's spacing of the bar's node layers along its axis, m (17 layers over 1.03 m).
+PAPER_SPACING = 0.064375
+
+#: The named meshes of ``load(mesh=...)``: (nodes along each side of the section, layers per paper layer gap).
+#: ``paper``: one linear tetrahedron across, 6.4 cm layers (the paper's resolution, the default); ``fine``: three
+#: tetrahedra across and 1.6 cm layers, elements near cubes (``python -m mjx_dlo.sim.beam`` measures both against
+#: beam theory).
+MESHES = {"paper": (2, 1), "fine": (4, 4)}
+
+
+def mesh_overrides(mesh: str, length: float = 1.03) -> dict[str, int]:
+    """The scene overrides (``section_nodes``, ``layers``) of ``mesh``: a name of :data:`MESHES` (its layers set
+    by the bar's ``length``, m) or ``NxL`` (N nodes along each side of the section, L layers).
+
+    Raises ValueError for anything else."""
+    key = str(mesh).strip().lower()
+    if key in MESHES:
+        n, refine = MESHES[key]
+        return {"section_nodes": n, "layers": max(3, round(length * refine / PAPER_SPACING) + 1)}
+    try:
+        n, layers = (int(v) for v in key.split("x"))
+    except ValueError:
+        raise ValueError(f"unknown mesh {mesh!r}: a name of {tuple(MESHES)} or NxL (e.g. 3x33: 3 nodes along each "
+                         "side of the section, 33 layers)") from None
+    return {"section_nodes": n, "layers": layers}
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneParams:
     """A variant of the bar. Defaults are the paper's bar.
@@ -63,7 +90,7 @@ class SceneParams:
 
     def resolved(self) -> SceneParams:
         """Fill in the derived defaults (mass, layers) and validate."""
-        layers = self.layers if self.layers is not None else max(3, round(self.length / 0.064375) + 1)
+        layers = self.layers if self.layers is not None else max(3, round(self.length / PAPER_SPACING) + 1)
         mass = self.mass if self.mass is not None else 0.2 * self.length / 1.03
         p = dataclasses.replace(self, layers=int(layers), mass=float(mass))
         checks = {
@@ -357,12 +384,15 @@ def load(
     *,
     scene_path: str | Path | None = None,
     opt: Options | None = None,
+    mesh: str | None = None,
     **overrides,
 ) -> SceneModel:
     """Compile the scene (a variant of it) and extract the JAX model.
 
     Args:
       params: a :class:`SceneParams`; keyword overrides (``length=1.2, young=0.59e6, ...``) replace fields.
+      mesh: the bar's mesh by name (:data:`MESHES`: ``paper``, ``fine``) or ``NxL``; None keeps ``params``'
+        ``section_nodes`` and ``layers``.
       scene_path: another scene MJCF (must include a ``dlo.xml`` with a ``<flexcomp>`` and the Panda).
       opt: the control step's options (default :class:`mjx_dlo.sim.options.Options`).
     Raises:
@@ -370,7 +400,13 @@ def load(
     """
     if opt is not None and not isinstance(opt, Options):
         raise TypeError(f"opt must be a sim.Options, got {type(opt).__name__}")
-    p = dataclasses.replace(params or SceneParams(), **overrides).resolved()
+    base = params or SceneParams()
+    if mesh is not None:
+        both = sorted({"section_nodes", "layers"} & set(overrides))
+        if both:
+            raise ValueError(f"give the mesh either by name (mesh={mesh!r}) or by {' and '.join(both)}, not both")
+        overrides.update(mesh_overrides(mesh, overrides.get("length", base.length)))
+    p = dataclasses.replace(base, **overrides).resolved()
     xml = scene_xml(p, Path(scene_path) if scene_path is not None else None)
     try:
         spec = mujoco.MjSpec.from_string(xml)
