@@ -5,6 +5,7 @@
     state = sim.move_tcp(model, state, pos, quat)   # the paper's control step; jit / vmap-able
     points = sim.features(model, state)        # (4, 3) m
     ref = sim.MujocoBackend(model)             # the same calls on MuJoCo's C engine (numpy)
+    jax.jacfwd(lambda p: sim.features(model, sim.move_tcp(model, state, p, quat)))(pos)   # (4, 3, 3), exact
 
 The modules, in the order the data flows through them:
 
@@ -14,7 +15,9 @@ The modules, in the order the data flows through them:
 - :mod:`~mjx_dlo.sim.flex`: MuJoCo's flex forces, Hessian, block solve and ``discrete`` step in JAX.
 - :mod:`~mjx_dlo.sim.statics`: Newton's method toward static equilibrium (factor, move, line search, solve).
 - :mod:`~mjx_dlo.sim.robot`: the Panda's kinematic chain and IK.  :mod:`~mjx_dlo.sim.transforms`: rotations.
-- :mod:`~mjx_dlo.sim.control`: the paper's control step (:func:`move_tcp`).
+- :mod:`~mjx_dlo.sim.implicit`: derivatives of the settled bar by the implicit function theorem
+  (:func:`with_material`, :func:`smallest_eigenvalue`).
+- :mod:`~mjx_dlo.sim.control`: the paper's control step (:func:`move_tcp`), differentiable.
 - :mod:`~mjx_dlo.sim.batch`: many control steps, packed and over a device mesh (:func:`move_tcp_batch`).
 - :mod:`~mjx_dlo.sim.mujoco`: :class:`MujocoBackend`, MuJoCo's C engine on the same MJCF.
 - :mod:`~mjx_dlo.sim.beam`: beam theory for the bar (Euler buckling, lateral stiffness), the physics reference.
@@ -22,6 +25,7 @@ The modules, in the order the data flows through them:
 
 from mjx_dlo.sim.batch import MAX_MESH_BATCH, MAX_MESH_CHUNK, chunk_sizes, mesh_chunk, move_tcp_batch
 from mjx_dlo.sim.control import features, init, move_tcp, settle, step
+from mjx_dlo.sim.implicit import smallest_eigenvalue, with_material
 from mjx_dlo.sim.mujoco import MujocoBackend
 from mjx_dlo.sim.options import CONVERGED_PATH, MAX_SUBROT, MAX_SUBSTEP, Options
 from mjx_dlo.sim.scene import SceneModel, SceneParams, load
@@ -50,4 +54,6 @@ __all__ = [
     "check_command",
     "joint_path_substeps",
     "MujocoBackend",
+    "with_material",
+    "smallest_eigenvalue",
 ]

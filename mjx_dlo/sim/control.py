@@ -21,9 +21,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjx_dlo.sim import flex, robot, scene, statics
+from mjx_dlo.sim import flex, implicit, robot, scene, statics
 from mjx_dlo.sim.scene import SceneModel
-from mjx_dlo.sim.transforms import mat_to_quat
+from mjx_dlo.sim.transforms import mat_to_quat, quat_to_mat
 from mjx_dlo.sim.types import SimState, joint_path_substeps
 
 
@@ -54,11 +54,22 @@ def features(model: SceneModel, state: SimState) -> jax.Array:
 def settle(model: SceneModel, state: SimState) -> SimState:
     """Bring the bar to static equilibrium with the gripper where it is (e.g. after editing ``x``).
 
+    Differentiable with respect to the model's arrays and ``state.q`` (through the gripper's pose), by the
+    implicit function theorem (:mod:`mjx_dlo.sim.implicit`).
+
     Compiled once per scene structure (the model is an argument of the jitted function), also when called eagerly
     in a Python loop."""
     pos, rot = robot.tcp_pose(model.arm, state.q)
-    x, info = statics.solve_static(model.flex, state.x, scene.held_positions(model, pos, rot))
+    held = scene.held_positions(model, pos, rot)
+    x, info = statics.solve_static(_still(model.flex), _still(state.x), _still(held))
+    x = implicit.at_equilibrium(model.flex, _still(x), held)
     return state.replace(x=x, v=jnp.zeros_like(x), iterations=info.iterations, residual=info.residual)
+
+
+def _still(tree):
+    """``tree`` without derivatives: the Newton loops are not differentiated (their result's derivatives come
+    from the equilibrium, :mod:`mjx_dlo.sim.implicit`)."""
+    return jax.tree.map(jax.lax.stop_gradient, tree)
 
 
 @jax.jit
@@ -83,11 +94,30 @@ def move_tcp(model: SceneModel, state: SimState, pos: jax.Array, quat: jax.Array
     the same pose and judged together. The final equilibrium is converged to ``xtol`` and ``ftol``.
     :data:`CONVERGED_PATH` converges every intermediate equilibrium instead (the same final accuracy at about
     twice the Newton iterations: the reference path the defaults are checked against).
+
+    Differentiable (``jax.grad``, ``jax.jacfwd``, under ``vmap``) with respect to ``pos``, ``quat`` and the
+    model's arrays: the derivatives are those of the final equilibrium at the commanded pose, by the implicit
+    function theorem (:mod:`mjx_dlo.sim.implicit`), not through the Newton iterations; those with respect to
+    ``state`` (the path's start, which selects the branch) are zero, and a rejected command's are ``state``'s.
     """
-    path = plan(model, state, pos, quat)
-    body = newton_body(model, path)
-    loop = jax.lax.while_loop(lambda lp: active(path, lp), body, start(model, state, path))
-    return finish(model, state, path, loop)
+    fixed, before = _still(model), _still(state)
+    path = plan(fixed, before, _still(pos), _still(quat))
+    body = newton_body(fixed, path)
+    loop = jax.lax.while_loop(lambda lp: active(path, lp), body, start(fixed, before, path))
+    return differentiable(model, state, finish(fixed, before, path, loop), pos, quat)
+
+
+def differentiable(model: SceneModel, state: SimState, out: SimState, pos, quat) -> SimState:
+    """``out``, the result of a control step from ``state`` to ``pos``, ``quat``, with the derivatives of the
+    settled bar (:func:`mjx_dlo.sim.implicit.at_equilibrium` at the commanded pose) and of the TCP pose (the
+    command's) with respect to the command and the model's arrays; a rejected command keeps ``state``'s."""
+    pos = jnp.asarray(pos, jnp.float64)
+    quat = jnp.asarray(quat, jnp.float64)
+    quat = quat / jnp.linalg.norm(quat)
+    held = scene.held_positions(model, pos, quat_to_mat(quat))
+    x = implicit.at_equilibrium(model.flex, _still(out.x), held)
+    tcp_pos = _still(out.tcp_pos) + (pos - _still(pos))
+    return out.replace(x=jnp.where(out.rejected, state.x, x), tcp_pos=jnp.where(out.rejected, state.tcp_pos, tcp_pos))
 
 
 @struct.dataclass

@@ -1,0 +1,84 @@
+"""Derivatives of the settled bar by the implicit function theorem, not through the Newton iterations.
+
+At a static equilibrium x* the net force on the free vertices is zero, r(x*, theta) = 0, for the held positions
+and the material theta. Differentiating, H dx* = dr/dtheta dtheta with H the potential's exact Hessian over the
+free vertices, so one solve with the block Cholesky factor of H (the one a Newton step uses,
+:func:`mjx_dlo.sim.statics.newton_factor`) gives the tangent of x*, whatever the path that found it.
+
+    x = at_equilibrium(fm, jax.lax.stop_gradient(x_settled), held)   # value x_settled, derivatives by the IFT
+    jax.jacfwd(lambda p: sim.features(model, sim.move_tcp(model, s, p, quat)))(pos)   # (4, 3, 3)
+
+:func:`mjx_dlo.sim.move_tcp` and :func:`mjx_dlo.sim.settle` attach these derivatives to their result, so
+``jax.grad``, ``jax.jacfwd`` and ``jax.vmap`` of them work with respect to the commanded pose and the scene's
+differentiable arrays (:func:`with_material`: Young's modulus, the bar's mass, gravity). The equilibrium
+branch a path selects is a discrete choice: its derivative is zero, and the derivative is that of the branch
+the state is on. Near a buckling point H is nearly singular and the derivative grows without bound:
+:func:`smallest_eigenvalue` of H says how close (N/m; 0 at the bifurcation).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjx_dlo.sim import flex, statics
+from mjx_dlo.sim.scene import SceneModel
+
+
+def _residual(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
+    """Net force on the free vertices (n_free_layers, 3 n_per), N, with the clamped layer at rest and the held
+    layer at ``held``."""
+    y = x.at[: fm.n_per].set(fm.x0[: fm.n_per]).at[fm.held].set(held)
+    f = (flex.elastic_force(fm, y) + flex.gravity_force(fm))[fm.free]
+    return f.reshape(fm.n_free_layers, fm.block)
+
+
+@jax.custom_jvp
+def at_equilibrium(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
+    """``x`` (nvert, 3) m, an equilibrium of the bar with its held layer at ``held`` (n_per, 3) m, returned as it
+    is; its derivatives with respect to ``fm``'s arrays and ``held`` are those of the equilibrium (implicit
+    function theorem), and none flow into ``x`` (pass it through ``jax.lax.stop_gradient``)."""
+    return x
+
+
+@at_equilibrium.defjvp
+def _at_equilibrium_jvp(primals, tangents):
+    fm, x, held = primals
+    dfm, _, dheld = tangents
+    _, dr = jax.jvp(lambda f, h: _residual(f, x, h), (fm, held), (dfm, dheld))
+    factor = statics.newton_factor(fm, x, jnp.zeros((), x.dtype))
+    dfree = flex.block_solve(factor, dr).reshape(-1, 3)
+    return x, jnp.concatenate([dfm.x0[: fm.n_per], dfree, dheld])
+
+
+def smallest_eigenvalue(fm: flex.FlexModel, x: jax.Array, iterations: int = 30) -> jax.Array:
+    """() the smallest eigenvalue of H over the free vertices at ``x`` (nvert, 3), N/m, by inverse iteration with
+    H's block Cholesky factor (one factorisation, ``iterations`` block solves): positive while the equilibrium
+    is stable, toward 0 at a buckling point, where the derivatives of :func:`at_equilibrium` (H^-1 times a
+    force) grow as its inverse; NaN past it (H not positive definite)."""
+    factor = statics.newton_factor(fm, x, jnp.zeros((), x.dtype))
+    u = jax.random.normal(jax.random.PRNGKey(0), (fm.n_free_layers, fm.block), x.dtype)
+
+    def body(_, u):
+        v = flex.block_solve(factor, u)
+        return v / jnp.linalg.norm(v)
+
+    u = jax.lax.fori_loop(0, iterations, body, u / jnp.linalg.norm(u))
+    return 1.0 / jnp.sum(u * flex.block_solve(factor, u))
+
+
+def with_material(model: SceneModel, young: jax.Array | float | None = None, mass: jax.Array | float | None = None,
+                  gravity: jax.Array | None = None) -> SceneModel:
+    """``model`` with another Young's modulus ``young`` (Pa), total bar mass ``mass`` (kg) or ``gravity`` (3,)
+    m/s^2, as differentiable arrays (the elastic stiffness scales with E at the model's Poisson's ratio, the
+    vertex masses with the total). ``model.params`` still names the compiled values."""
+    fm = model.flex
+    if young is not None:
+        ratio = jnp.asarray(young, jnp.float64) / model.params.young
+        fm = fm.replace(stiffness=fm.stiffness * ratio, pair_stiffness=fm.pair_stiffness * ratio,
+                        pair_root=fm.pair_root * jnp.sqrt(ratio))
+    if mass is not None:
+        fm = fm.replace(mass=fm.mass * (jnp.asarray(mass, jnp.float64) / model.params.mass))
+    if gravity is not None:
+        fm = fm.replace(gravity=jnp.asarray(gravity, jnp.float64).reshape(3))
+    return model.replace(flex=fm)
