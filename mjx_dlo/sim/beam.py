@@ -123,13 +123,11 @@ def stiffness(model: SceneModel, move: float = 1e-3) -> dict[str, float]:
     return out
 
 
-@jax.jit
-def _stable(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
+def _stable(fm: flex.FlexModel, x: jax.Array) -> bool:
     """Whether the potential's Hessian over the free vertices is positive definite at ``x``: its block Cholesky
-    factor (:func:`mjx_dlo.sim.statics.newton_factor`, unshifted) has no NaN. A factorisation, not a dense
-    eigen-decomposition, so it costs what a Newton step does on any mesh."""
-    inv, ms = statics.newton_factor(fm, x, jnp.float64(0.0))
-    return jnp.all(jnp.isfinite(inv)) & jnp.all(jnp.isfinite(ms))
+    factorisation succeeds (:func:`_definite`). A factorisation, not a dense eigen-decomposition, so it costs
+    what a Newton step does on any mesh."""
+    return bool(_definite(*_blocks(fm, x)))
 
 
 def buckling_onset(model: SceneModel, step: float = 1e-3, limit: float = 0.08, tol: float = 1e-4,
@@ -153,7 +151,7 @@ def buckling_onset(model: SceneModel, step: float = 1e-3, limit: float = 0.08, t
     hi = None
     for k in range(1, int(round(limit / step)) + 1):
         y = solve(x, k * step)
-        if not bool(_stable(fm, y)):
+        if not _stable(fm, y):
             hi = k * step
             break
         x, lo = y, k * step
@@ -162,7 +160,7 @@ def buckling_onset(model: SceneModel, step: float = 1e-3, limit: float = 0.08, t
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
         y = solve(x, mid)
-        if bool(_stable(fm, y)):
+        if _stable(fm, y):
             x, lo = y, mid
         else:
             hi = mid
