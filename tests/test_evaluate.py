@@ -249,6 +249,29 @@ def test_compare_end_to_end(tiny, monkeypatch, capsys):
     assert report.read_text().count("<!-- eval:orientation -->") == 1
 
 
+def test_jacobian_servo_beside_ddpg(tiny, monkeypatch):
+    """``--compare jacobian multiac6*``: the servo's Table II rows (one deterministic run, no trained policy) and
+    the table of what learning adds, whose shares of goals solved by one agent only are consistent with the two
+    success rates (SR_ddpg - SR_servo = only DDPG - only servo, on the same goals)."""
+    monkeypatch.setenv("MJX_DLO_CACHE", str(tiny / "cache"))
+    out = tiny / "eval-jacobian"
+    argv = ["--compare", "jacobian", "multiac6*", "--outputs", str(tiny / "outputs"), "--goals-per-set", "3",
+            "--n-per-zeta", "1", "--steps", "3", "--out", str(out), "--no-progress", "--no-pictures"]
+    assert cli.main(argv) == 0
+    rows = [r for r in read_csv(out / "compare.csv") if r["agent"] == "jacobian"]
+    assert {(r["set"], r["delta_cm"]) for r in rows} == {(s, d) for s in ("seen", "unseen", "large")
+                                                          for d in ("5.0", "3.0")}
+    assert all(r["source"] == "ours" and r["seeds"] == "1" and r["n"] == "3" for r in rows)
+    base = read_csv(out / "baseline.csv")
+    assert len(base) == 3 * 2 and {r["agent"] for r in base} == {"multiac6*"}
+    servo = {(r["set"], r["delta_cm"]): float(r["sr"]) for r in rows}
+    for r in base:
+        assert float(r["sr_jacobian"]) == servo[(r["set"], r["delta_cm"])]
+        assert math.isclose(float(r["sr"]) - float(r["sr_jacobian"]), float(r["only_ddpg"]) - float(r["only_jacobian"]),
+                            abs_tol=1e-9)
+        assert r["verdict"] in ("DDPG wins", "servo wins", "inconclusive")
+
+
 def test_bad_input_gives_clear_errors(tiny, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["--compare", "ac9"])

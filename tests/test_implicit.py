@@ -67,6 +67,22 @@ def test_pose_jacobian_equals_finite_differences(tight):
     assert np.abs(np.asarray(ref)).max() > 0.1  # the top feature point follows the gripper
 
 
+def test_feature_jacobian_equals_finite_differences(tight):
+    """sim.feature_jacobian (the servo's J) at a settled state: central differences of the converged solve, vmapped."""
+    m, states = tight
+
+    def fd(s):
+        rot = quat_to_mat(s.tcp_quat)
+        at = lambda p: _solved_features(m, s.x, p, rot)  # noqa: E731
+        return jnp.stack([(at(s.tcp_pos + H_POSE * e) - at(s.tcp_pos - H_POSE * e)) / (2 * H_POSE)
+                          for e in jnp.eye(3)], -1)
+
+    jac = jax.jit(jax.vmap(sim.feature_jacobian, in_axes=(None, 0)))(m, states)
+    ref = jax.jit(jax.vmap(fd))(states)
+    assert jac.shape == ref.shape == (2, 4, 3, 3)
+    assert _relative(jac, ref) <= REL, _relative(jac, ref)
+
+
 def test_material_derivatives_equal_finite_differences(tight):
     """d features / d Young's modulus and / d the bar's mass through sim.settle, vmapped over two bent bars."""
     m, states = tight

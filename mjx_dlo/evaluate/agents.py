@@ -10,6 +10,8 @@
 - ``multiac6*``: Agent_p started at the goal's exact zeta (the ``position`` environment's own start).
 - ``ac3`` / ``ac6``: one agent, gripper starting pointing down, on the same three test sets as MultiAC6 (the
   paper's protocol) or on the zeta = 0 sets (``*_flat``, the authors' code), ``ac_sets``.
+- ``jacobian``: no learning: the damped-least-squares servo on the simulator's exact Jacobian
+  (:class:`mjx_dlo.baselines.JacobianController`), started like MultiAC6* at the goal's zeta.
 """
 
 from __future__ import annotations
@@ -26,14 +28,15 @@ from mjx_dlo.evaluate import metrics
 from mjx_dlo.evaluate.episodes import Episodes, concat_goals, release, run_episodes, subsample
 from mjx_dlo.sim.scene import SceneModel
 
-AGENTS = ("ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*")
+AGENTS = ("ac3", "ac6", "multiac6", "multiac6-oneshot", "multiac6*", "jacobian")
 #: Other spellings accepted on the command line: ``multiac6-oracle`` needs no quoting in a shell (zsh expands an
 #: unquoted ``multiac6*`` as a file pattern and fails with "no matches found").
 ALIASES = {"multiac6-oracle": "multiac6*"}
 #: The trained policies (run "slots") each agent needs: position:<reward> is Agent_p trained with that reward;
 #: orientation the paper's stepped Agent_o, orientation:one_shot the authors' one-shot one.
 NEEDS = {"ac3": ("ac3",), "ac6": ("ac6",), "multiac6": ("position:max", "orientation"),
-         "multiac6-oneshot": ("position:max", "orientation:one_shot"), "multiac6*": ("position:max",)}
+         "multiac6-oneshot": ("position:max", "orientation:one_shot"), "multiac6*": ("position:max",),
+         "jacobian": ()}
 SET_NAMES = ("seen", "unseen", "large")
 BACKENDS = ("jax", "mujoco")
 
@@ -176,11 +179,11 @@ def agent_o_angles(env_o: env_lib.Env, policy: Policy, indices, opts: Options) -
     return ep.theta[rows, k], ep.metric[rows, k].astype(np.float64)
 
 
-def _run(env, policy: Policy, indices, opts: Options, suite: Suite, theta, keep, desc) -> Episodes:
+def _run(env, act, params, indices, opts: Options, suite: Suite, theta, keep, desc, on_state=False) -> Episodes:
     if opts.backend == "mujoco":
         env = suite.on_mujoco(env, opts.mujoco_timestep)
-    return run_episodes(env, policy.networks.act, policy.params, indices, steps=opts.steps, stop=opts.stop,
-                        theta=theta, batch=opts.batch, chunk=opts.chunk, keep=keep, progress=opts.progress, desc=desc)
+    return run_episodes(env, act, params, indices, steps=opts.steps, stop=opts.stop, theta=theta, batch=opts.batch,
+                        chunk=opts.chunk, keep=keep, on_state=on_state, progress=opts.progress, desc=desc)
 
 
 def run_agent(agent: str, trained: dict[str, Trained], suite: Suite, sets=None, opts: Options = Options(), *,
@@ -207,8 +210,14 @@ def run_agent(agent: str, trained: dict[str, Trained], suite: Suite, sets=None, 
     _, index = suite.goals(kind)
     idx = np.concatenate([index[s] for s in sets])
     keep = [int(idx[0])] if keep_first else []
-    theta = None
-    if ac:
+    theta, on_state = None, False
+    if agent == "jacobian":
+        from mjx_dlo.baselines import JacobianController
+
+        env = suite.env("position")
+        ctrl = JacobianController(env)
+        act, params, on_state = ctrl.act, ctrl.params(), True
+    elif ac:
         t = trained[agent]
         env = suite.env(agent, t.reward, kind=kind)
     else:
@@ -220,7 +229,9 @@ def run_agent(agent: str, trained: dict[str, Trained], suite: Suite, sets=None, 
             theta, _ = agent_o_angles(env_o, o.policy, idx, opts)
         elif theta_fn is not None:
             theta = np.asarray(theta_fn(np.asarray(env.goals.zeta)[idx]), np.float64)
-    ep = _run(env, t.policy, idx, opts, suite, theta, keep, f"{agent} ({opts.backend})")
+    if agent != "jacobian":
+        act, params = t.policy.networks.act, t.policy.params
+    ep = _run(env, act, params, idx, opts, suite, theta, keep, f"{agent} ({opts.backend})", on_state)
     ep = dataclasses.replace(ep, task=zeta_tasks(np.asarray(env.goals.zeta)[idx]))
     out, start = {}, 0
     for s in sets:

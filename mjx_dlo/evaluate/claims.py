@@ -7,7 +7,9 @@ when a table it needs was not made or has fewer than 2 seeds for an agent it com
 
 from __future__ import annotations
 
-from mjx_dlo.evaluate import stats
+import numpy as np
+
+from mjx_dlo.evaluate import metrics, stats, tables
 from mjx_dlo.evaluate.tables import Table, _markdown
 
 SETS = ("unseen", "large")
@@ -98,3 +100,51 @@ def claims_table(tables: dict[str, Table]) -> Table:
              "Not measured: a table it needs was not made, or an agent it compares has fewer than 2 seeds."]
     return Table("claims", "The paper's claims on our simulator", rows,
                  _markdown(["Claim", "Where", "Ours", "Verdict"], body), notes)
+
+
+#: The learned agents the Jacobian servo is set against, when they were evaluated with it.
+LEARNED = ("multiac6*", "multiac6")
+
+
+def baseline_table(results: dict, deltas_cm, success: str) -> Table | None:
+    """What learning adds: each learned agent of :data:`LEARNED` against the Jacobian servo (the model-based
+    baseline, :mod:`mjx_dlo.baselines`), per set and threshold, on the same goals. ``results``: (agent,
+    backend) -> set -> episodes per seed, as :meth:`mjx_dlo.evaluate.cli.Run.compare` collects them; None
+    without a ``jacobian`` and a learned agent on the JAX engine.
+
+    The servo is deterministic, so its success rate is a point; a learned agent's interval is over its seeds
+    (:func:`mjx_dlo.evaluate.tables.seed_summary`), and the verdict is ``DDPG wins`` / ``servo wins`` only when
+    the point lies outside it. ``only DDPG`` / ``only servo``: the share of goals one solves and the other does
+    not (the learned agent's averaged over its seeds), which says where each wins."""
+    servo = results.get(("jacobian", "jax"))
+    learned = [a for a in LEARNED if (a, "jax") in results]
+    if servo is None or not learned:
+        return None
+    rows, body = [], []
+    for agent in learned:
+        for s, runs in results[(agent, "jax")].items():
+            jac = tables.seeds_of(servo[s])[0]
+            for d in deltas_cm:
+                ours = tables.seed_summary(runs, d, success)
+                point = tables.seed_summary([jac], d, success)["sr"]
+                ok_j = jac.outcome(d / metrics.TO_CM, success)[1]
+                ok_a = np.stack([ep.outcome(d / metrics.TO_CM, success)[1] for ep in tables.seeds_of(runs)])
+                verdict = ("DDPG wins" if ours["sr_lo"] > point else "servo wins" if ours["sr_hi"] < point
+                           else "inconclusive")
+                row = {"agent": agent, "set": s, "delta_cm": d, "sr": ours["sr"], "sr_lo": ours["sr_lo"],
+                       "sr_hi": ours["sr_hi"], "seeds": ours["seeds"], "sr_jacobian": point,
+                       "only_ddpg": float(np.mean(ok_a & ~ok_j)), "only_jacobian": float(np.mean(~ok_a & ok_j)),
+                       "verdict": verdict, "n": len(jac)}
+                rows.append(row)
+                body.append([tables.AGENT_TITLES[agent], tables.SET_TITLES.get(s, s), f"{d:g}",
+                             _fmt({"mean": row["sr"], "lo": row["sr_lo"], "hi": row["sr_hi"]}), f"{point:.2f}",
+                             f"{row['only_ddpg']:.3f}", f"{row['only_jacobian']:.3f}", verdict])
+    notes = ["Jacobian servo: damped least squares on the simulator's exact Jacobian (mjx_dlo.baselines), the same "
+             "starts, pose box, 4.5 cm step limit and 30 steps as MultiAC6*; deterministic, so one run.",
+             "DDPG: mean success rate over seeds [95 % stratified-bootstrap interval]; a winner only when the "
+             "servo's rate lies outside the interval.",
+             "Only DDPG / only servo: share of the goals one agent solves and the other does not (DDPG's averaged "
+             "over its seeds)."]
+    return Table("baseline", "What learning adds: DDPG against the Jacobian servo", rows,
+                 _markdown(["Agent", "Set", "delta (cm)", "DDPG SR", "Servo SR", "Only DDPG", "Only servo",
+                            "Verdict"], body), notes)

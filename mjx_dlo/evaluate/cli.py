@@ -148,7 +148,7 @@ class Run:
 
     # ------------------------------------------------------------------ tables
     def compare(self) -> None:
-        from mjx_dlo.evaluate import tables
+        from mjx_dlo.evaluate import claims, tables
 
         results = {}
         # the pictures show one episode of the first of these agents evaluated on the JAX engine
@@ -172,6 +172,9 @@ class Run:
                          "engine; episode starts settled on MuJoCo.")
         t = tables.compare_table(results, self.args.deltas, self.args.success, self.args.ac_sets, notes)
         self._emit(t, lambda p: tables.sr_bars(t.rows, tables.agent_label, lambda r: r["agent"], p, t.title))
+        base = claims.baseline_table(results, self.args.deltas, self.args.success)
+        if base is not None:
+            self._emit(base, None)
 
     def rewards(self) -> None:
         from mjx_dlo.evaluate import tables

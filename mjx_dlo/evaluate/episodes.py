@@ -190,10 +190,12 @@ def start_states(env, theta: np.ndarray):
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
 
 
-def rollout_program(env, act, steps: int, chunk: int = 64):
+def rollout_program(env, act, steps: int, chunk: int = 64, on_state: bool = False):
     """The jitted batch of episodes: ``run(params, start states (B,), stop) -> dict`` of trajectories.
 
-    Every episode steps ``act(params, obs (B, obs_size)) -> (B, action_size)`` until step ``steps`` or until,
+    Every episode steps ``act(params, obs (B, obs_size)) -> (B, action_size)`` (``on_state``: ``act(params,
+    states)`` on the batched :class:`mjx_dlo.envs.EnvState`, a controller such as
+    :class:`mjx_dlo.baselines.JacobianController`) until step ``steps`` or until,
     after a step, both its success metric and its max error are below ``stop``; a stopped episode is frozen
     (and commanded to stay where it is, which costs its bar next to nothing to settle). The bars settle with
     ``env.step_batch`` (Newton iterations packed into chunks of ``chunk``, :func:`mjx_dlo.sim.move_tcp_batch`).
@@ -219,7 +221,7 @@ def rollout_program(env, act, steps: int, chunk: int = 64):
         def body(c):
             t, s, tr, active, stopped_at, rej, div = c
             on = lambda a: jnp.reshape(active, (b,) + (1,) * (a.ndim - 1))  # noqa: E731
-            action = jnp.where(active[:, None], act(params, s.obs), 0.0)
+            action = jnp.where(active[:, None], act(params, s if on_state else s.obs), 0.0)
             new = step_all(s, action)
             s = jax.tree.map(lambda n, o: jnp.where(on(n), n, o), new, s)
             t = t + 1
@@ -236,7 +238,7 @@ def rollout_program(env, act, steps: int, chunk: int = 64):
         _, _, tr, _, stopped_at, rej, div = jax.lax.while_loop(cond, body, init)
         return {**tr, "stop": stopped_at, "rejected": rej, "diverged": div}
 
-    return cached(env, ("rollout", act_key(act), int(steps), int(chunk)), lambda: jax.jit(run))
+    return cached(env, ("rollout", act_key(act), int(steps), int(chunk), bool(on_state)), lambda: jax.jit(run))
 
 
 def _batches(n: int, batch: int):
@@ -266,6 +268,7 @@ def run_episodes(
     batch: int = 256,
     chunk: int = 64,
     keep=(),
+    on_state: bool = False,
     progress: bool = False,
     desc: str = "episodes",
 ) -> Episodes:
@@ -281,6 +284,7 @@ def run_episodes(
         settled with the gripper turned to them, :func:`start_states`); None: the mode's own start.
       batch: episodes per jitted call.  chunk: bars settled at once (``env.step_batch``).
       keep: goal indices whose simulator states to return.
+      on_state: ``act(params, states)`` reads the batched environment states instead of the observations.
       progress: show a tqdm bar.
     """
     from tqdm import tqdm
@@ -289,7 +293,7 @@ def run_episodes(
     n = len(indices)
     if n == 0:
         raise ValueError("no goals to run")
-    run = rollout_program(env, act, int(steps), int(chunk))
+    run = rollout_program(env, act, int(steps), int(chunk), on_state)
     reset = reset_program(env, theta is not None)
     keep = {int(k) for k in keep}
     out: dict = {k: [] for k in ("metric", "max_error", "theta", "rejected", "diverged")}

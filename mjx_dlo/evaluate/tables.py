@@ -16,7 +16,7 @@ from mjx_dlo.evaluate.episodes import Episodes, concat
 
 SET_TITLES = {"seen": "Seen", "unseen": "Unseen", "large": "Large unseen"}
 AGENT_TITLES = {"ac3": "AC3", "ac6": "AC6", "multiac6": "MultiAC6", "multiac6-oneshot": "MultiAC6 (one-shot Agent_o)",
-                "multiac6*": "MultiAC6*"}
+                "multiac6*": "MultiAC6*", "jacobian": "Jacobian servo (no learning)"}
 REWARD_TITLES = {"max": "Maximum error", "mean": "Mean error", "sum": "Sum (the paper's DTW)", "dtw": "DTW (real)"}
 
 

@@ -16,7 +16,7 @@ The modules, in the order the data flows through them:
 - :mod:`~mjx_dlo.sim.statics`: Newton's method toward static equilibrium (factor, move, line search, solve).
 - :mod:`~mjx_dlo.sim.robot`: the Panda's kinematic chain and IK.  :mod:`~mjx_dlo.sim.transforms`: rotations.
 - :mod:`~mjx_dlo.sim.implicit`: derivatives of the settled bar by the implicit function theorem
-  (:func:`with_material`, :func:`smallest_eigenvalue`).
+  (:func:`with_material`, :func:`smallest_eigenvalue`, :func:`feature_jacobian`).
 - :mod:`~mjx_dlo.sim.control`: the paper's control step (:func:`move_tcp`), differentiable.
 - :mod:`~mjx_dlo.sim.batch`: many control steps, packed and over a device mesh (:func:`move_tcp_batch`).
 - :mod:`~mjx_dlo.sim.mujoco`: :class:`MujocoBackend`, MuJoCo's C engine on the same MJCF.
@@ -25,7 +25,7 @@ The modules, in the order the data flows through them:
 
 from mjx_dlo.sim.batch import MAX_MESH_BATCH, MAX_MESH_CHUNK, chunk_sizes, mesh_chunk, move_tcp_batch
 from mjx_dlo.sim.control import features, init, move_tcp, settle, step
-from mjx_dlo.sim.implicit import smallest_eigenvalue, with_material
+from mjx_dlo.sim.implicit import feature_jacobian, smallest_eigenvalue, with_material
 from mjx_dlo.sim.mujoco import MujocoBackend
 from mjx_dlo.sim.options import CONVERGED_PATH, MAX_SUBROT, MAX_SUBSTEP, Options
 from mjx_dlo.sim.scene import SceneModel, SceneParams, load
@@ -56,4 +56,5 @@ __all__ = [
     "MujocoBackend",
     "with_material",
     "smallest_eigenvalue",
+    "feature_jacobian",
 ]

@@ -21,8 +21,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_dlo.sim import flex, statics
+from mjx_dlo.sim import flex, scene, statics
 from mjx_dlo.sim.scene import SceneModel
+from mjx_dlo.sim.transforms import quat_to_mat
+from mjx_dlo.sim.types import SimState
 
 
 def _residual(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
@@ -82,3 +84,17 @@ def with_material(model: SceneModel, young: jax.Array | float | None = None, mas
     if gravity is not None:
         fm = fm.replace(gravity=jnp.asarray(gravity, jnp.float64).reshape(3))
     return model.replace(flex=fm)
+
+
+def feature_jacobian(model: SceneModel, state: SimState) -> jax.Array:
+    """(4, 3, 3) d(feature point i, axis a) / d(TCP position, axis b), m/m, of the bar settled in ``state`` (an
+    equilibrium at its own TCP pose, as every control step leaves it): how the settled feature points move
+    per metre of TCP translation at fixed orientation (one factorisation and three block solves,
+    :func:`at_equilibrium`). Near a buckling point it grows as 1 / :func:`smallest_eigenvalue`."""
+    rot = quat_to_mat(state.tcp_quat / jnp.linalg.norm(state.tcp_quat))
+    x = jax.lax.stop_gradient(state.x)
+
+    def points(pos):
+        return scene.feature_points(model, at_equilibrium(model.flex, x, scene.held_positions(model, pos, rot)))
+
+    return jax.jacfwd(points)(state.tcp_pos)
