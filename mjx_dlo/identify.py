@@ -6,6 +6,8 @@ Young's modulus and mass for which the simulator's settled bars (:mod:`mjx_dlo.s
 of each equilibrium with respect to the material are one solve with its factorised Hessian) match them, with
 optax's L-BFGS on the logarithms of the parameters.
 
+Poisson's ratio can be fitted too (``params=("young", "mass", "poisson")``).
+
 What shapes can tell: the settled bar balances elastic forces, proportional to E, against its weight,
 proportional to the mass m, with its ends placed by the clamp and the gripper. So (c E, c m) settles to the
 same shape for every c: shapes alone determine E / m, not both (:func:`check_identifiable` says so before a
@@ -36,8 +38,10 @@ from mjx_dlo.sim import flex, implicit, scene, statics
 from mjx_dlo.sim.scene import SceneModel
 from mjx_dlo.sim.transforms import quat_to_mat
 
-#: The material parameters :func:`fit` can fit (names of :func:`mjx_dlo.sim.with_material`'s arguments).
-PARAMETERS = ("young", "mass")
+#: The material parameters :func:`fit` can fit (names of :func:`mjx_dlo.sim.with_material`'s arguments), and
+#: those it fits by default.
+PARAMETERS = ("young", "mass", "poisson")
+DEFAULT_PARAMETERS = ("young", "mass")
 #: Measurement noise the residuals are scaled by: markers 1 mm, gripper force 0.05 N.
 SIGMA_POINTS, SIGMA_FORCE = 1e-3, 0.05
 
@@ -66,7 +70,8 @@ class Fit:
     """The result of :func:`fit`: fitted values, start, the history of every iteration and the final residuals.
 
     Attributes:
-      values: parameter -> fitted value (Pa, kg).  start: parameter -> the model's value the fit started from.
+      values: parameter -> fitted value (Pa, kg, Poisson's ratio).  start: parameter -> the model's value the fit
+        started from.
       history: (iterations + 1, len(fitted)) the fitted values after each iteration (row 0: the start).
       loss: (iterations + 1,) the loss (half the mean squared scaled residual) at each row of ``history``.
       points: (N, 4, 3) the fitted model's feature points, m.  force: (N, 3) its gripper forces, N.
@@ -166,10 +171,19 @@ def check_identifiable(params, obs: Observations) -> None:
                          "mass in the model)")
 
 
-def fit(model: SceneModel, obs: Observations, params=PARAMETERS, *, iterations: int = 40,
+def _value(name: str, start: float, t):
+    """The parameter ``name`` at the unconstrained coordinate ``t`` (0 at ``start``): E and m by their logarithms,
+    Poisson's ratio by the logit of 2 nu (it stays in (0, 0.5))."""
+    if name == "poisson":
+        return 0.5 * jax.nn.sigmoid(t + jnp.log(start / (0.5 - start)))
+    return start * jnp.exp(t)
+
+
+def fit(model: SceneModel, obs: Observations, params=DEFAULT_PARAMETERS, *, iterations: int = 40,
         sigma_points: float = SIGMA_POINTS, sigma_force: float = SIGMA_FORCE, xtol: float = 1e-9,
         progress: bool = True) -> Fit:
-    """Fit ``params`` (:data:`PARAMETERS`) of ``model``'s bar to ``obs`` by L-BFGS (optax) on their logarithms.
+    """Fit ``params`` (:data:`PARAMETERS`) of ``model``'s bar to ``obs`` by L-BFGS (optax) on their logarithms
+    (Poisson's ratio: the logit of twice it).
 
     The loss is half the mean over observations of the squared marker residuals over ``sigma_points`` (m) plus,
     when measured, the squared force residuals over ``sigma_force`` (N). Each evaluation settles every
@@ -182,12 +196,12 @@ def fit(model: SceneModel, obs: Observations, params=PARAMETERS, *, iterations: 
 
     check_identifiable(params, obs)
     params = tuple(params)
-    start = {"young": float(model.params.young), "mass": float(model.params.mass)}
+    start = {p: float(getattr(model.params, p)) for p in PARAMETERS}
     force_w = 0.0 if obs.force is None else 1.0
     force_obs = jnp.zeros_like(obs.tcp_pos) if obs.force is None else jnp.asarray(obs.force, jnp.float64)
 
     def material(theta):
-        return sim.with_material(model, **{p: start[p] * jnp.exp(theta[i]) for i, p in enumerate(params)})
+        return sim.with_material(model, **{p: _value(p, start[p], theta[i]) for i, p in enumerate(params)})
 
     def residuals(theta, warm):
         m = material(theta)
@@ -213,26 +227,28 @@ def fit(model: SceneModel, obs: Observations, params=PARAMETERS, *, iterations: 
     theta = jnp.zeros(len(params), jnp.float64)
     state = solver.init(theta)
     warm = reach(model, obs.tcp_pos, obs.tcp_quat)
-    hist, losses = [np.exp(np.asarray(theta))], []
+    def values(theta) -> np.ndarray:
+        return np.array([float(_value(p, start[p], theta[i])) for i, p in enumerate(params)])
+
+    hist, losses = [values(theta)], []
     with tqdm(total=iterations, desc="identify", unit="it", disable=not progress, dynamic_ncols=True) as bar:
         for _ in range(iterations):
             new, state, warm, value = step(theta, state, warm)
             losses.append(float(value))
             if not np.all(np.isfinite(np.asarray(new))):
-                at = {p: start[p] * float(hist[-1][i]) for i, p in enumerate(params)}
+                at = dict(zip(params, hist[-1].tolist(), strict=True))
                 raise RuntimeError(f"the fit diverged from {at}: check the observations' units (m, N) and poses")
             moved = float(np.max(np.abs(np.asarray(new - theta))))
             theta = new
-            hist.append(np.exp(np.asarray(theta)))
-            bar.set_postfix(loss=f"{losses[-1]:.3g}", **{p: f"{start[p] * hist[-1][i]:.4g}"
+            hist.append(values(theta))
+            bar.set_postfix(loss=f"{losses[-1]:.3g}", **{p: f"{hist[-1][i]:.4g}"
                                                           for i, p in enumerate(params)})
             bar.update(1)
             if moved <= xtol:
                 break
     rp, rf, _ = jax.jit(residuals)(theta, warm)
     losses.append(float(0.5 * (jnp.sum(rp**2) + force_w * jnp.sum(rf**2)) / rp.shape[0]))
-    scale = np.array([start[p] for p in params])
-    history = np.stack(hist) * scale
+    history = np.stack(hist)
     fitted = {p: float(history[-1, i]) for i, p in enumerate(params)}
     points = np.asarray(obs.points) + np.asarray(rp) * sigma_points
     force = np.asarray(force_obs) + np.asarray(rf) * sigma_force
@@ -322,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="marker noise of the synthetic observations, mm (one fit each)")
     ap.add_argument("--noise-force", type=float, default=0.0, help="gripper-force noise, N")
     ap.add_argument("--no-force", action="store_true", help="observations without the gripper force")
-    ap.add_argument("--params", nargs="+", default=list(PARAMETERS), choices=PARAMETERS)
+    ap.add_argument("--params", nargs="+", default=list(DEFAULT_PARAMETERS), choices=PARAMETERS)
+    ap.add_argument("--poisson", type=float, help="synthetic bar's Poisson's ratio (default the scene's)")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plot", help="write the fit's figure here (.png)")
@@ -335,13 +352,16 @@ def main(argv: list[str] | None = None) -> int:
         else:
             if args.shapes < 1 or min(args.noise_mm) < 0 or args.young <= 0 or args.mass <= 0:
                 ap.error("--shapes, --young and --mass must be positive, --noise-mm non-negative")
-            truth = {"young": args.young, "mass": args.mass}
-            true_model = sim.load(young=args.young, mass=args.mass)
+            truth = {"young": args.young, "mass": args.mass, "poisson": args.poisson or model.params.poisson}
+            if not 0.0 < truth["poisson"] < 0.5:
+                ap.error("--poisson must be in (0, 0.5)")
+            true_model = sim.load(**truth)
             pos, quat = random_poses(model, args.shapes, args.seed)
             runs = [(f"{n:g} mm noise", simulate(true_model, pos, quat, noise_mm=n, noise_force=args.noise_force,
                                                  with_force=not args.no_force, seed=args.seed), truth)
                     for n in args.noise_mm]
-        print(f"start: young {model.params.young:.4g} Pa, mass {model.params.mass:.4g} kg")
+        print(f"start: young {model.params.young:.4g} Pa, mass {model.params.mass:.4g} kg, poisson "
+              f"{model.params.poisson:.3g}")
         for label, obs, truth in runs:
             res = fit(model, obs, args.params, iterations=args.iterations, progress=not args.no_progress)
             err = "".join(f", {p} error {100 * (v / truth[p] - 1):+.3f} %" for p, v in res.values.items()) \

@@ -12,8 +12,8 @@ from mjx_dlo import sim
 from mjx_dlo.sim import beam, implicit, scene, statics
 from mjx_dlo.sim.transforms import axis_angle_to_mat, mat_to_quat, quat_to_mat
 
-#: Central-difference step: pose in m and rad, Young's modulus in Pa, mass in kg.
-H_POSE, H_YOUNG, H_MASS = 1e-5, 10.0, 1e-6
+#: Central-difference step: pose in m and rad, Young's modulus in Pa, mass in kg, Poisson's ratio.
+H_POSE, H_YOUNG, H_MASS, H_POISSON = 1e-5, 10.0, 1e-6, 1e-6
 REL = 1e-5  # the issue's bound on the relative error
 
 
@@ -84,7 +84,8 @@ def test_feature_jacobian_equals_finite_differences(tight):
 
 
 def test_material_derivatives_equal_finite_differences(tight):
-    """d features / d Young's modulus and / d the bar's mass through sim.settle, vmapped over two bent bars."""
+    """d features / d Young's modulus, / d Poisson's ratio and / d the bar's mass through sim.settle, vmapped over
+    two bent bars; and the recombined stiffness of another Poisson's ratio is the one MuJoCo compiles."""
     m, states = tight
 
     def features(s, young, mass):
@@ -106,6 +107,20 @@ def test_material_derivatives_equal_finite_differences(tight):
     fd_mass = jax.vmap(lambda s: fd(s, "mass", H_MASS))(states)
     assert _relative(d_young, fd_young) <= REL, _relative(d_young, fd_young)
     assert _relative(d_mass, fd_mass) <= REL, _relative(d_mass, fd_mass)
+
+    def at_poisson(s, nu):
+        mm = implicit.with_material(m, poisson=nu)
+        return sim.features(mm, sim.settle(mm, s))
+
+    nu = m.params.poisson
+    d_nu = jax.vmap(jax.jacfwd(at_poisson, argnums=1), in_axes=(0, None))(states, nu)
+    h = H_POISSON
+    fd_nu = jax.vmap(lambda s: (at_poisson(s, nu + h) - at_poisson(s, nu - h)) / (2 * h))(states)
+    assert _relative(d_nu, fd_nu) <= REL, _relative(d_nu, fd_nu)
+    assert np.abs(np.asarray(fd_nu)).max() > 1e-3  # Poisson's ratio moves the markers
+    compiled, recombined = sim.load(poisson=0.4).flex, implicit.with_material(m, poisson=0.4).flex
+    for k in ("stiffness", "pair_stiffness"):
+        assert _relative(getattr(recombined, k), getattr(compiled, k)) < 1e-12, k
     # a stiffer bar sags less: the sag is inversely proportional to E, so E dF/dE = -(F - F_weightless)
     assert np.abs(np.asarray(d_young)).max() * young > 1e-5
 

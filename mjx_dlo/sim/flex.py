@@ -156,6 +156,16 @@ def _square_root(c: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(w, 0.0))[..., :, None] * np.swapaxes(q, -1, -2)
 
 
+def pair_root(fm: FlexModel, pair_stiffness: jax.Array) -> jax.Array:
+    """:attr:`FlexModel.pair_root` for another ``pair_stiffness`` (n_layers - 1, ne, ne) on ``fm``'s mesh (in JAX,
+    from its eigendecomposition: R^T R = C, what the Hessian needs, whatever the eigenvectors' signs)."""
+    w, q = jnp.linalg.eigh(pair_stiffness)
+    root = jnp.sqrt(jnp.maximum(w, 0.0))[..., :, None] * jnp.swapaxes(q, -1, -2)
+    st = _static(fm)
+    root_pad = jnp.pad(root, ((0, 0), (0, 0), (0, 1)))
+    return np.sqrt(2.0) * root_pad[:, :, st["vert_edges"]] * st["vert_sign"]
+
+
 # --------------------------------------------------------------------------- forces and energy
 #
 # The elastic energy is computed over the distinct edges of each layer pair (about half the tets' edges,

@@ -10,16 +10,20 @@ free vertices, so one solve with the block Cholesky factor of H (the one a Newto
 
 :func:`mjx_dlo.sim.move_tcp` and :func:`mjx_dlo.sim.settle` attach these derivatives to their result, so
 ``jax.grad``, ``jax.jacfwd`` and ``jax.vmap`` of them work with respect to the commanded pose and the scene's
-differentiable arrays (:func:`with_material`: Young's modulus, the bar's mass, gravity). The equilibrium
-branch a path selects is a discrete choice: its derivative is zero, and the derivative is that of the branch
-the state is on. Near a buckling point H is nearly singular and the derivative grows without bound:
+differentiable arrays (:func:`with_material`: Young's modulus, Poisson's ratio, the bar's mass, gravity). The
+equilibrium branch a path selects is a discrete choice: its derivative is zero, and the derivative is that of
+the branch the state is on. Near a buckling point H is nearly singular and the derivative grows without bound:
 :func:`smallest_eigenvalue` of H says how close (N/m; 0 at the bifurcation).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_dlo.sim import flex, scene, statics
 from mjx_dlo.sim.scene import SceneModel
@@ -69,13 +73,48 @@ def smallest_eigenvalue(fm: flex.FlexModel, x: jax.Array, iterations: int = 30) 
     return 1.0 / jnp.sum(u * flex.block_solve(factor, u))
 
 
+def lame(young, poisson):
+    """(lambda, mu), Pa: the Lame parameters of Young's modulus ``young`` (Pa) and Poisson's ratio ``poisson``."""
+    return young * poisson / ((1.0 + poisson) * (1.0 - 2.0 * poisson)), young / (2.0 * (1.0 + poisson))
+
+
+#: The Poisson's ratios the stiffness basis is compiled at (:func:`lame_basis`).
+_BASIS_POISSON = (0.2, 0.4)
+
+
+@functools.cache
+def lame_basis(params: scene.SceneParams) -> dict[str, np.ndarray]:
+    """The bar's stiffness arrays as ``lambda * A + mu * B`` (MuJoCo's flex stiffness is linear in the two Lame
+    parameters): {"stiffness": (A, B), "pair_stiffness": (A, B)} per unit Lame parameter, from two MuJoCo
+    compilations of the scene of ``params`` at the Poisson's ratios :data:`_BASIS_POISSON` (cached), and
+    "scene_hash", that of the scene :func:`mjx_dlo.sim.load` builds from ``params``."""
+    with jax.ensure_compile_time_eval():  # constants, also when first asked for inside a jitted function
+        built = [scene.load(dataclasses.replace(params, poisson=nu)).flex for nu in _BASIS_POISSON]
+        inv = np.linalg.inv(np.array([lame(params.young, nu) for nu in _BASIS_POISSON]))
+        out = {k: tuple(np.tensordot(inv, np.stack([np.asarray(getattr(f, k)) for f in built]), axes=1))
+               for k in ("stiffness", "pair_stiffness")}
+        return {**out, "scene_hash": scene.load(params).scene_hash}
+
+
 def with_material(model: SceneModel, young: jax.Array | float | None = None, mass: jax.Array | float | None = None,
-                  gravity: jax.Array | None = None) -> SceneModel:
-    """``model`` with another Young's modulus ``young`` (Pa), total bar mass ``mass`` (kg) or ``gravity`` (3,)
-    m/s^2, as differentiable arrays (the elastic stiffness scales with E at the model's Poisson's ratio, the
-    vertex masses with the total). ``model.params`` still names the compiled values."""
+                  gravity: jax.Array | None = None, poisson: jax.Array | float | None = None) -> SceneModel:
+    """``model`` with another Young's modulus ``young`` (Pa), Poisson's ratio ``poisson``, total bar mass ``mass``
+    (kg) or ``gravity`` (3,) m/s^2, as differentiable arrays. The elastic stiffness scales with E; a new
+    Poisson's ratio recombines it from its Lame basis (:func:`lame_basis`, two MuJoCo compilations of the
+    scene the first time, so only for a scene :func:`mjx_dlo.sim.load` builds from ``model.params``). The
+    vertex masses scale with the total. ``model.params`` still names the compiled values."""
     fm = model.flex
-    if young is not None:
+    if poisson is not None:
+        basis = lame_basis(model.params)
+        if basis["scene_hash"] != model.scene_hash:
+            raise ValueError("this model is not the scene sim.load builds from its params (another scene file?): "
+                             "its Poisson's ratio cannot be changed")
+        e = model.params.young if young is None else jnp.asarray(young, jnp.float64)
+        la, mu = lame(e, jnp.asarray(poisson, jnp.float64))
+        pair = _combine(basis["pair_stiffness"], la, mu)
+        fm = fm.replace(stiffness=_combine(basis["stiffness"], la, mu), pair_stiffness=pair,
+                        pair_root=flex.pair_root(fm, jax.lax.stop_gradient(pair)))
+    elif young is not None:
         ratio = jnp.asarray(young, jnp.float64) / model.params.young
         fm = fm.replace(stiffness=fm.stiffness * ratio, pair_stiffness=fm.pair_stiffness * ratio,
                         pair_root=fm.pair_root * jnp.sqrt(ratio))
@@ -84,6 +123,10 @@ def with_material(model: SceneModel, young: jax.Array | float | None = None, mas
     if gravity is not None:
         fm = fm.replace(gravity=jnp.asarray(gravity, jnp.float64).reshape(3))
     return model.replace(flex=fm)
+
+
+def _combine(ab: tuple, la, mu):
+    return la * ab[0] + mu * ab[1]
 
 
 def feature_jacobian(model: SceneModel, state: SimState) -> jax.Array:
