@@ -212,6 +212,36 @@ def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 
     return path
 
 
+#: The training settings :func:`score` reports beside each run's validation success (what a recipe varies).
+RECIPE_FIELDS = ("num_envs", "episode_length", "episodes", "updates_per_step", "batch_size")
+
+
+def score(folders, model, n_per_zeta_val: int, goal_folder: Path, last: int = 3) -> list[dict]:
+    """Validation success of run folders (their learning curves, :func:`curve`, written as ``curve.csv`` in each):
+    rows {run, the :data:`RECIPE_FIELDS`, transitions, final (the last checkpoint's success), last_mean (the mean
+    over the ``last`` checkpoints), best}, for choosing a recipe on ``val``, never on the test sets."""
+    from omegaconf import OmegaConf
+
+    rows = []
+    for folder in map(Path, folders):
+        cfg_path = folder / "config.yaml"
+        if not cfg_path.is_file():
+            raise ValueError(f"{folder} is not a training run folder (no config.yaml)")
+        cfg = OmegaConf.to_container(OmegaConf.load(cfg_path))
+        mode = cfg["mode"]
+        slot = ("orientation:one_shot" if cfg.get("one_shot") else "orientation") if mode == "orientation" else (
+            f"position:{cfg.get('reward', 'max')}" if mode == "position" else mode)
+        with open(curve(Job(slot, int(cfg.get("seed", 0)), folder, ()), model, n_per_zeta_val, goal_folder)) as f:
+            pts = list(csv.DictReader(f))
+        if not pts:
+            raise ValueError(f"{folder} has no checkpoint to score")
+        sr = np.array([float(p["success"]) for p in pts])
+        rows.append({"run": str(folder), **{k: cfg.get(k) for k in RECIPE_FIELDS},
+                     "transitions": int(pts[-1]["transitions"]), "final": float(sr[-1]),
+                     "last_mean": float(sr[-last:].mean()), "best": float(sr.max())})
+    return rows
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.reproduce", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -233,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--report", nargs="?", const="docs/RESULTS.md", metavar="PATH",
                     help="write the tables into PATH (default docs/RESULTS.md)")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and stop")
+    ap.add_argument("--score", nargs="+", metavar="RUN", help="only score these run folders on val (their learning "
+                                                                "curves) and compare their recipes")
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -242,6 +274,19 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     root, out = Path(args.root), Path(args.out)
+    if args.score:
+        n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
+        try:
+            rows = score(args.score, sim.load(), n_val, root / "goals")
+        except (ValueError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print("| run | " + " | ".join(RECIPE_FIELDS) + " | transitions | val SR final | mean of last 3 | best |")
+        print("|---" * (len(RECIPE_FIELDS) + 5) + "|")
+        for r in rows:
+            print(f"| {r['run']} | " + " | ".join(str(r[k]) for k in RECIPE_FIELDS)
+                  + f" | {r['transitions']:,} | {r['final']:.3f} | {r['last_mean']:.3f} | {r['best']:.3f} |")
+        return 0
     try:
         todo_all = jobs(args.agents, args.seeds, out, shlex.split(args.train_args))
     except ValueError as e:

@@ -46,7 +46,7 @@ def test_eval_runs_from_the_shipped_artifacts(tmp_path):
                 assert float(x["sr_lo"]) <= float(x["sr"]) <= float(x["sr_hi"])
 
 
-def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch):
+def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch, capsys):
     """The whole pipeline at a tiny budget (8-goal sets, a few training steps): the first call stops after one
     training job (--max-jobs 1, as an interrupted run would), the second goes on without redoing it, exports
     verified artifacts with validation curves and makes the tables from them."""
@@ -71,6 +71,16 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch):
     compare = read_csv(out / "eval" / "compare.csv")
     assert {x["agent"] for x in compare} == {"multiac6", "multiac6-oneshot", "multiac6*"}
     assert (out / "eval" / "orientation.csv").is_file() and (out / "learning_curves.png").is_file()
+    # --score: a run folder's validation curve and recipe, for choosing recipes on val
+    capsys.readouterr()
+    run = out / "position-max" / "s0"
+    assert reproduce.main(["--score", str(run), "--root", str(root), "--n-per-zeta", "1"]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith(f"| {run} |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1:6] == ["4", "3", "2", "1", "8"] and cells[6] == "24"
+    assert float(cells[7]) == round(float(curve[-1]["success"]), 3)
+    assert reproduce.main(["--score", str(tmp_path), "--root", str(root)]) == 2
+    assert "not a training run folder" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])
