@@ -177,14 +177,16 @@ def multirun_commands(todo: list[Job], launcher: str, n_jobs: int) -> list[list[
 
 def curve(job: Job, model, n_per_zeta_val: int, goal_folder: Path, steps: int = 30) -> Path:
     """Success on the validation set of every checkpoint of ``job`` -> ``<folder>/curve.csv`` (skipped when it
-    is newer than the last checkpoint)."""
+    is newer than the last checkpoint, or when there are no checkpoints: an exported agent's curve)."""
     from mjx_dlo import envs as env_lib
     from mjx_dlo.ddpg import checkpoint as ckpt
 
     path = job.folder / "curve.csv"
     found = ckpt.checkpoints(job.folder / "checkpoints")
-    if path.is_file() and found and path.stat().st_mtime >= ckpt.saved_at(found[-1]):
-        return path
+    if path.is_file() and (not found or path.stat().st_mtime >= ckpt.saved_at(found[-1])):
+        return path  # up to date, or an exported agent's (its checkpoints are not shipped)
+    if not found:
+        raise ValueError(f"{job.folder} has no checkpoint to score")
     one_shot = job.slot == "orientation:one_shot"
     gs = goals_lib.load_or_generate(model, "val", n_per_zeta=n_per_zeta_val, folder=goal_folder, progress=False)
     env = env_lib.make(job.mode, goals=gs, model=model, one_shot=one_shot, progress=False)
@@ -217,7 +219,7 @@ RECIPE_FIELDS = ("num_envs", "episode_length", "episodes", "updates_per_step", "
 
 
 def score(folders, model, n_per_zeta_val: int, goal_folder: Path, last: int = 3) -> list[dict]:
-    """Validation success of run folders (their learning curves, :func:`curve`, written as ``curve.csv`` in each):
+    """Validation success of run folders or exported agents (their learning curves, :func:`curve`, ``curve.csv``):
     rows {run, the :data:`RECIPE_FIELDS`, transitions, final (the last checkpoint's success), last_mean (the mean
     over the ``last`` checkpoints), best}, for choosing a recipe on ``val``, never on the test sets."""
     from omegaconf import OmegaConf

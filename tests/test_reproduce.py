@@ -79,6 +79,9 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch, capsys):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1:6] == ["4", "3", "2", "1", "8"] and cells[6] == "24"
     assert float(cells[7]) == round(float(curve[-1]["success"]), 3)
+    shipped = artifacts.agent_path("position:max", 0, root)  # an exported agent: its curve, no checkpoints
+    assert reproduce.main(["--score", str(shipped), "--root", str(root), "--n-per-zeta", "1"]) == 0
+    assert f"| {shipped} | 4 | 3 | 2 | 1 | 8 | 24 |" in capsys.readouterr().out
     assert reproduce.main(["--score", str(tmp_path), "--root", str(root)]) == 2
     assert "not a training run folder" in capsys.readouterr().err
 
