@@ -40,7 +40,8 @@ def test_shapes_fix_only_the_ratio_of_stiffness_to_weight(campaign):
     with pytest.raises(ValueError, match="young / mass"):
         identify.check_identifiable(("young", "mass"), shapes_only)
     with pytest.raises(ValueError, match="subset"):
-        identify.check_identifiable(("poisson",), obs)
+        identify.check_identifiable(("damping",), obs)
+    identify.check_identifiable(("young", "poisson"), shapes_only)  # E with the mass known, and nu
 
 
 def test_fit_recovers_young_and_mass(model, campaign):
