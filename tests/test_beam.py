@@ -59,6 +59,7 @@ def test_mesh_names():
     """``sim.load(mesh=...)``: the named meshes and NxL, with the layer spacing following the bar's length."""
     assert scene.mesh_overrides("paper") == {"section_nodes": 2, "layers": 17}
     assert scene.mesh_overrides("fine") == {"section_nodes": 4, "layers": 65}
+    assert scene.mesh_overrides("converged") == {"section_nodes": 12, "layers": 193}
     assert scene.mesh_overrides("FINE", length=0.515) == {"section_nodes": 4, "layers": 33}
     assert scene.mesh_overrides("3x33") == {"section_nodes": 3, "layers": 33}
     for bad in ("coarse", "3x", "axb"):
@@ -67,4 +68,19 @@ def test_mesh_names():
     with pytest.raises(ValueError, match="not both"):
         scene.load(mesh="fine", layers=17)
     with pytest.raises(ValueError, match="section_nodes"):
-        scene.load(mesh="9x17")
+        scene.load(mesh="17x17")
+
+
+def test_the_converged_bar_bends_and_buckles_as_beam_theory_says():
+    """``sim.load(mesh="converged")`` (12 x 12 x 193 nodes, 28,000 vertices, worked tet by tet): its lateral
+    stiffness within 5 % of 12 E I / L^3 (still above it: linear tetrahedra converge from the stiff side), its
+    linearised buckling load and onset within 10 % of Euler's, and its axial stiffness E A / L within 1 %."""
+    model = scene.load(mesh="converged")
+    assert model.flex.tetwise and model.flex.x0.shape[0] == 144 * 193
+    th = beam.theory(model)
+    k = beam.stiffness(model)
+    assert 1.0 < k["lateral"] / th.lateral < 1.05, k
+    assert k["axial"] / th.axial == pytest.approx(1.0, abs=0.01), k
+    onset = beam.linear_buckling(model)
+    assert onset["load"] / th.euler_load == pytest.approx(1.0, abs=0.10), onset
+    assert onset["drop"] / th.euler_drop == pytest.approx(1.0, abs=0.10), onset

@@ -101,6 +101,17 @@ def random_state(fm: flex.FlexModel, rng: np.random.Generator, dx: float = 0.01,
     return x, v
 
 
+@pytest.fixture(scope="module", params=["paper", "5x9"])
+def any_mesh(request, model):
+    """The default scene and one whose 5 x 5 section the engine handles tet by tet (``FlexModel.tetwise``, blocks
+    above ``UNROLL_MAX_BLOCK`` factorised by LAPACK)."""
+    if request.param == "paper":
+        return model
+    m = scene.load(mesh=request.param)
+    assert m.flex.tetwise and m.flex.block > flex.UNROLL_MAX_BLOCK
+    return m
+
+
 @pytest.fixture(scope="module")
 def jfuncs():
     """jit-compiled engine functions (the FlexModel is an argument, so one compile per model shape)."""
@@ -141,11 +152,11 @@ def test_forces_match_mujoco_bar_only(bar, jfuncs):
         np.testing.assert_allclose(fg, -d.qfrc_bias[idx], rtol=1e-12, atol=1e-15)
 
 
-def test_forces_match_mujoco_full_scene(model, jfuncs):
+def test_forces_match_mujoco_full_scene(any_mesh, jfuncs):
     """On the scene MuJoCo steps (top layer on the hand), arm at home and at random nearby poses."""
-    m, fm = model.mj_model, model.flex
+    m, fm = any_mesh.mj_model, any_mesh.flex
     d = mujoco.MjData(m)
-    dofs = mujoco_backend.vertex_dofs(model)
+    dofs = mujoco_backend.vertex_dofs(any_mesh)
     free = dofs[:, 0] >= 0
     # Exactly the JAX free vertices have slide joints (the pinned and held layers have none).
     np.testing.assert_array_equal(np.flatnonzero(free), np.arange(fm.n_layers * fm.n_per)[fm.free])
@@ -154,10 +165,10 @@ def test_forces_match_mujoco_full_scene(model, jfuncs):
     for k in range(N_STATES):
         x, v = random_state(fm, rng)
         q = home if k < N_STATES // 2 else home + rng.normal(0.0, 0.03, 7)  # arm moves the held layer
-        qpos, qvel = mujoco_backend.to_mujoco(model, x, v, q)
+        qpos, qvel = mujoco_backend.to_mujoco(any_mesh, x, v, q)
         d.qpos[:], d.qvel[:] = qpos, qvel
         mujoco.mj_forward(m, d)
-        xm = mujoco_backend.vertex_positions(model, d)
+        xm = mujoco_backend.vertex_positions(any_mesh, d)
         np.testing.assert_allclose(xm[free], x[free], atol=1e-12)
         if k < N_STATES // 2:  # at home the hand holds the top layer where it is at rest
             np.testing.assert_allclose(xm[fm.held], np.asarray(fm.x0)[fm.held], atol=1e-9)
@@ -173,8 +184,8 @@ def test_forces_match_mujoco_full_scene(model, jfuncs):
 # --------------------------------------------------------------------------- energy
 
 
-def test_energy_gradient_is_minus_force(model, jfuncs):
-    fm = model.flex
+def test_energy_gradient_is_minus_force(any_mesh, jfuncs):
+    fm = any_mesh.flex
     rng = np.random.default_rng(2)
     for _ in range(4):
         x = jnp.asarray(random_state(fm, rng)[0])
@@ -215,15 +226,14 @@ def test_pair_edge_energy_equals_tet_by_tet(model):
         assert abs(got - ref) <= 1e-12 * abs(ref), (got, ref)
 
 
-def test_line_energy_is_the_energy_along_the_line(model):
-    fm = model.flex
+def test_line_energy_is_the_energy_along_the_line(any_mesh):
+    fm = any_mesh.flex
     rng = np.random.default_rng(12)
     x, _ = random_state(fm, rng, dx=0.02)
     dx = np.zeros_like(x)
     dx[fm.free] = rng.normal(0.0, 0.01, dx[fm.free].shape)
     x, dx = jnp.asarray(x), jnp.asarray(dx)
-    g = flex._pair_edge_vectors(fm, x)
-    e0, c = flex.line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
+    e0, c = flex.line_energy(fm, x, *flex.edge_tensions(fm, x), dx)
     assert abs(float(e0) - float(flex.energy(fm, x))) <= 1e-12 * abs(float(e0))
     for a in (0.3, 1.0, 3.0):
         quartic = a * (c[0] + a * (c[1] + a * (c[2] + a * c[3])))
@@ -300,6 +310,50 @@ def test_pair_topology_rejects_irregular_grids(model):
         flex.pair_topology(tets[:-1], k[:-1], rest[:-1], fm.n_layers, fm.n_per)
     with pytest.raises(ValueError, match="positive semi-definite"):
         flex.pair_topology(tets, -k, rest, fm.n_layers, fm.n_per)  # a stiffness no square root exists for
+    with pytest.raises(ValueError, match="adjacent"):  # a tet-by-tet mesh needs its tets layered too
+        flex.check_layered(bad, fm.n_per)
+
+
+def test_finely_meshed_scene_loads_from_the_pinned_bar(model, monkeypatch):
+    """Above ``PAIR_MAX_PER`` vertices per layer, ``sim.load`` reads the bar off a compile with every vertex
+    pinned and compiles MuJoCo's scene only when asked for: forced on the paper's mesh, it gives the same bar,
+    masses, arm (its joints' addresses in the scene included) and MuJoCo model as the direct route."""
+    monkeypatch.setattr(flex, "PAIR_MAX_PER", 3)
+    fine = scene.load()
+    assert fine.flex.tetwise and fine.compiled._model is None
+    for k in ("x0", "tets", "stiffness", "rest_sq", "mass"):
+        np.testing.assert_array_equal(np.asarray(getattr(fine.flex, k)), np.asarray(getattr(model.flex, k)), k)
+    assert (fine.arm.qpos_adr, fine.arm.dof_adr) == (model.arm.qpos_adr, model.arm.dof_adr)
+    np.testing.assert_array_equal(np.asarray(fine.held_local), np.asarray(model.held_local))
+    a, b = fine.mj_model, model.mj_model
+    assert a.nv == b.nv and fine.scene_hash == model.scene_hash
+    for k in ("qpos0", "body_pos", "body_mass", "flex_vert", "flex_vertbodyid", "flex_stiffness", "flexedge_length0"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), k)
+
+
+def test_tetwise_engine_equals_layer_pairs(model):
+    """The same bar worked tet by tet (its layer-pair fields dropped) gives the layer-pair engine's forces,
+    Hessian blocks, line energy, dynamics step and static equilibrium to round-off."""
+    fm = model.flex
+    empty = jnp.zeros((0,))
+    tw = fm.replace(pair_edges=(), tet_edges=(), pair_stiffness=empty, pair_rest_sq=empty, pair_root=empty)
+    assert tw.tetwise and not fm.tetwise
+    rng = np.random.default_rng(13)
+    x, v = (jnp.asarray(a) for a in random_state(fm, rng, dx=0.02))
+    for f in (flex.elastic_force, flex.energy):
+        assert rel_err(f(tw, x), f(fm, x)) <= 1e-13
+    assert rel_err(flex.damping_force(tw, x, v), flex.damping_force(fm, x, v)) <= 1e-13
+    for compressive in (0.0, 0.5, 1.0):
+        for a, b in zip(flex.hessian_blocks(tw, x, compressive), flex.hessian_blocks(fm, x, compressive),
+                        strict=True):
+            assert rel_err(a, b) <= 1e-13
+    dx = v * 0.01
+    assert rel_err(flex.line_energy(tw, x, *flex.edge_tensions(tw, x), dx)[1],
+                   flex.line_energy(fm, x, *flex.edge_tensions(fm, x), dx)[1]) <= 1e-13
+    held = fm.x0[fm.held] + jnp.array([0.05, 0.0, -0.03])
+    assert rel_err(flex.step(tw, x, v, held)[0], flex.step(fm, x, v, held)[0]) <= 1e-13
+    a, b = statics.solve_static(tw, fm.x0, held)[0], statics.solve_static(fm, fm.x0, held)[0]
+    assert float(jnp.max(jnp.abs(a - b))) <= 1e-12
 
 
 def test_pair_root_squares_to_the_summed_stiffness(model):
@@ -335,13 +389,13 @@ def dense_from_blocks(diag, upper) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def deformed_states(model):
+def deformed_states(any_mesh):
     rng = np.random.default_rng(4)
-    return [random_state(model.flex, rng)[0] for _ in range(3)]
+    return [random_state(any_mesh.flex, rng)[0] for _ in range(3)]
 
 
-def test_hessian_matvec_equals_blocks(model, jfuncs, deformed_states):
-    fm = model.flex
+def test_hessian_matvec_equals_blocks(any_mesh, jfuncs, deformed_states):
+    fm = any_mesh.flex
     rng = np.random.default_rng(5)
     for x in deformed_states:
         dense = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
@@ -358,8 +412,8 @@ def test_hessian_matvec_equals_blocks(model, jfuncs, deformed_states):
         assert abs(ahb - bha) <= 1e-10 * abs(ahb)
 
 
-def test_exact_hessian_blocks_equal_autodiff(model, jfuncs, deformed_states):
-    fm = model.flex
+def test_exact_hessian_blocks_equal_autodiff(any_mesh, jfuncs, deformed_states):
+    fm = any_mesh.flex
     nv = fm.x0.shape[0]
     free_dofs = (np.arange(nv)[fm.free][:, None] * 3 + np.arange(3)).reshape(-1)
     for x in deformed_states:
@@ -371,8 +425,8 @@ def test_exact_hessian_blocks_equal_autodiff(model, jfuncs, deformed_states):
         assert rel_err(mj_h, ad) > 1e-4
 
 
-def test_mujoco_hessian_is_positive_semidefinite(model, jfuncs, deformed_states):
-    fm = model.flex
+def test_mujoco_hessian_is_positive_semidefinite(any_mesh, jfuncs, deformed_states):
+    fm = any_mesh.flex
     for x in [*deformed_states, random_state(fm, np.random.default_rng(6), dx=0.03)[0]]:
         dense = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
         eig = np.linalg.eigvalsh(0.5 * (dense + dense.T))
@@ -382,7 +436,7 @@ def test_mujoco_hessian_is_positive_semidefinite(model, jfuncs, deformed_states)
 # --------------------------------------------------------------------------- block-tridiagonal solve
 
 
-@pytest.mark.parametrize("n, b", [(15, 12), (2, 5), (6, 1)])
+@pytest.mark.parametrize("n, b", [(15, 12), (2, 5), (6, 1), (4, flex.UNROLL_MAX_BLOCK + 12)])
 def test_block_solve_matches_dense(n, b):
     rng = np.random.default_rng(7 + n)
     # A = L L^T with L block lower-bidiagonal: symmetric positive definite and block-tridiagonal.
@@ -404,9 +458,9 @@ def test_block_solve_matches_dense(n, b):
         assert rel_err(z, ref) <= 1e-10, rel_err(z, ref)
 
 
-def test_block_solve_physical_matrix(model, jfuncs, deformed_states):
+def test_block_solve_physical_matrix(any_mesh, jfuncs, deformed_states):
     """The system the discrete step solves, M + (h^2 + h beta) H: the residual of the solve is tiny."""
-    fm = model.flex
+    fm = any_mesh.flex
     c = float(fm.timestep**2 + fm.timestep * fm.damping)
     diag, upper = jfuncs["blocks"](fm, jnp.asarray(deformed_states[0]), 0.0)
     m_free = np.repeat(np.asarray(fm.mass)[fm.free], 3).reshape(fm.n_free_layers, fm.block)

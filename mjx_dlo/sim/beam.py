@@ -30,12 +30,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_dlo.sim import flex, scene, statics
+from mjx_dlo.sim import flex, robot, scene, statics
 from mjx_dlo.sim.scene import SceneModel
+from mjx_dlo.sim.transforms import rot_x, rot_y
 
 #: The mesh ladder of ``python -m mjx_dlo.sim.beam`` (``NxL`` or names of :data:`mjx_dlo.sim.scene.MESHES`): the
-#: section split into 1, 2 and 3 elements, the layer spacing halved at each step.
-LADDER = ("2x17", "3x33", "4x65")
+#: section split into 1, 2, 3 and 5 elements, the layer spacing halved at each step, then the converged bar.
+LADDER = ("2x17", "3x33", "4x65", "6x129", "converged")
+
+#: The TCP poses at which :func:`settled_features` compares the meshes: (dx, dy, dz) m from home and turns (rad)
+#: about the TCP's x and y axes. They bend the bar without pushing it, so that every mesh stays on the one
+#: branch (a push past the onset buckles each mesh its own way).
+POSES = ((0.10, 0.0, 0.0, 0.0, 0.0), (0.0, 0.10, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.5, 0.0),
+         (-0.10, 0.0, 0.0, 0.0, 0.5))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +100,13 @@ def _solve(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
 
 
 @jax.jit
+def _settle(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The equilibrium (to 1e-9 m) and whether it converged."""
+    y, info = statics.solve_static(fm, x, held, xtol=1e-9, max_iter=400)
+    return y, info.converged
+
+
+@jax.jit
 def _grip(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
     """The force (3,) N the gripper applies to hold the top layer: minus the bar's force on it."""
     return jnp.sum(jax.grad(lambda y: flex.energy(fm, y))(x)[fm.held], axis=0)
@@ -106,6 +120,26 @@ def _lowest(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
         return flex.energy(fm, x.at[fm.free].set(xf.reshape(-1, 3)))
 
     return jnp.linalg.eigvalsh(jax.hessian(e)(x[fm.free].reshape(-1)))[0]
+
+
+def settled_features(model: SceneModel, poses=POSES, increments: int = 1) -> np.ndarray:
+    """(len(poses), 4, 3) feature points, m, of the bar under gravity settled (to 1e-9 m) with its TCP at each of
+    ``poses`` (:data:`POSES`), the move from home split into ``increments`` static solves, each warm-started from
+    the last (one is enough for these bending poses, whose equilibrium is unique)."""
+    fm = model.flex
+    tcp, rot = (np.asarray(a) for a in robot.tcp_pose(model.arm, model.home_q))
+    out = []
+    for dx, dy, dz, ax, ay in poses:
+        x = fm.x0
+        for k in range(1, increments + 1):
+            f = k / increments
+            r = rot @ np.asarray(rot_x(f * ax)) @ np.asarray(rot_y(f * ay))
+            x, ok = _settle(fm, x, scene.held_positions(model, jnp.asarray(tcp + f * np.array([dx, dy, dz])), r))
+            if not bool(ok):
+                raise RuntimeError(f"the {model.params.section_nodes}x{model.params.layers} bar found no equilibrium "
+                                   f"at pose {(dx, dy, dz, ax, ay)} (step {k} of {increments})")
+        out.append(np.asarray(scene.feature_points(model, x)))
+    return np.stack(out)
 
 
 def stiffness(model: SceneModel, move: float = 1e-3) -> dict[str, float]:
@@ -209,9 +243,11 @@ def linear_buckling(model: SceneModel, probe: float = 1e-3, limit: float = 0.08,
     return {"drop": drop, "load": -float(_grip(fm, x1)[2]) * drop / probe}
 
 
-def ladder_table(meshes=LADDER, onset: bool = True) -> list[dict]:
-    """One row per mesh: stiffness and buckling onset against theory (ratios), and the seconds it took."""
-    rows = []
+def ladder_table(meshes=LADDER, onset: bool = True, features: bool = True, progress=None) -> list[dict]:
+    """One row per mesh: stiffness and buckling onset against theory (ratios), the largest distance of its
+    :func:`settled_features` from the last mesh's (mm), and the seconds it took. ``progress(row)`` is called
+    as each row is done (without the feature distance, known only at the end)."""
+    rows, shapes = [], []
     for mesh in meshes:
         t0 = time.perf_counter()
         model = scene.load(mesh=mesh)
@@ -223,14 +259,21 @@ def ladder_table(meshes=LADDER, onset: bool = True) -> list[dict]:
         if onset:
             b = linear_buckling(model)
             row.update({"onset drop mm": 1e3 * b["drop"], "onset load / Euler": b["load"] / th.euler_load})
+        if features:
+            shapes.append(settled_features(model))
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
+        if progress is not None:
+            progress(row)
+    if features:
+        for row, f in zip(rows, shapes, strict=True):
+            row[f"features vs {rows[-1]['mesh']} mm"] = 1e3 * float(np.max(np.linalg.norm(f - shapes[-1], axis=-1)))
     return rows
 
 
 def convergence_plot(rows: list[dict], path) -> None:
     """Log-log plot of each mesh's excess over beam theory (lateral stiffness, linearised buckling load) against
-    the elements across the section, with the second-order fit through the finest mesh and the 5 % / 10 %
+    the elements across the section, with second-order convergence from the coarsest mesh and the 5 % / 10 %
     targets; ``rows`` from :func:`ladder_table`."""
     from matplotlib.figure import Figure
 
@@ -244,21 +287,32 @@ def convergence_plot(rows: list[dict], path) -> None:
             continue
         excess = np.array([r[key] for r in rows]) - 1.0
         (line,) = ax.loglog(across, excess, "o-", label=label)
-        ax.loglog(n, excess[-1] * (across[-1] / n) ** 2, ":", color=line.get_color(), lw=1)
+        ax.loglog(n, excess[0] * (across[0] / n) ** 2, ":", color=line.get_color(), lw=1)
         ax.axhline(target, color=line.get_color(), lw=0.8, ls="--")
-    ax.set_xlabel("linear tetrahedra across the section (layers refined alike)")
+    ax.set_xlabel("linear tetrahedra across the section (layers refined too)")
     ax.set_ylabel("excess over beam theory")
-    ax.set_title("The bar against beam theory (dotted: second order)", fontsize=10)
+    ax.set_title("The bar against beam theory (dotted: second order from the coarsest mesh)", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def markdown(rows: list[dict]) -> str:
+    """:func:`ladder_table`'s rows as a markdown table."""
+    keys = [k for k in rows[0] if k != "seconds"]
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{r[k]:.3f}" if isinstance(r[k], float) else f"{r[k]:,}"
+                                        if isinstance(r[k], int) else str(r[k]) for k in keys) + " |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.sim.beam", description=__doc__.split("\n\n")[0])
     ap.add_argument("--meshes", nargs="+", default=list(LADDER), metavar="MESH",
                     help="section nodes x layers (e.g. 2x17 3x33) or mesh names (paper, fine); default the ladder")
-    ap.add_argument("--no-onset", action="store_true", help="stiffness only")
+    ap.add_argument("--no-onset", action="store_true", help="no buckling onset")
+    ap.add_argument("--no-features", action="store_true", help="no feature points at the poses of beam.POSES")
     ap.add_argument("--plot", metavar="PNG", help="write the convergence plot (convergence_plot) here")
     args = ap.parse_args(argv)
     for m in args.meshes:
@@ -272,11 +326,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"theory (L = {th.length:.3f} m, b = {th.width:.3f} m, E = {th.young:.3g} Pa): EA/L = {th.axial:.1f} N/m, "
           f"12EI/L^3 = {th.lateral:.2f} N/m, Euler load {th.euler_load:.1f} N after {1e3 * th.euler_drop:.2f} mm",
           flush=True)
-    rows = []
-    for mesh in meshes:
-        row = ladder_table([mesh], onset=not args.no_onset)[0]
+    def show(row):
         print("  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()), flush=True)
-        rows.append(row)
+
+    rows = ladder_table(meshes, onset=not args.no_onset, features=not args.no_features, progress=show)
+    print("\n" + markdown(rows))
     if args.plot:
         convergence_plot(rows, args.plot)
         print(f"plot: {args.plot}")

@@ -32,6 +32,21 @@ from flax import struct
 #: The 6 edges of a tetrahedron, in MuJoCo's order (local vertex pairs).
 TET_EDGES = np.array([[0, 1], [1, 2], [2, 0], [2, 3], [0, 3], [1, 3]], dtype=np.int32)
 
+#: sigma_e of the 6 tet edges over the tet's 4 vertices (+1 at e0, -1 at e1): (6, 4).
+TET_INCIDENCE = np.zeros((6, 4))
+TET_INCIDENCE[np.arange(6), TET_EDGES[:, 0]] = 1.0
+TET_INCIDENCE[np.arange(6), TET_EDGES[:, 1]] = -1.0
+
+#: The most vertices per layer for which :func:`mjx_dlo.sim.scene.load` builds the layer-pair edge fields (a
+#: 4 x 4 section). Their kernels are unrolled over the pair's distinct edges and the Hessian's factor over a
+#: block's rows, which is fastest for small blocks but compiles for minutes beyond; larger sections work tet by
+#: tet (:attr:`FlexModel.tetwise`) with library factorisations.
+PAIR_MAX_PER = 16
+
+#: The largest Hessian block (3 n_per) whose factorisation is written out row by row (:func:`_lower_inverse`,
+#: :func:`_gram`); larger blocks use LAPACK's triangular solve and a matrix product.
+UNROLL_MAX_BLOCK = 3 * PAIR_MAX_PER
+
 @struct.dataclass
 class FlexModel:
     """The compiled bar, as the JAX engine needs it. All arrays float64 unless stated.
@@ -75,6 +90,13 @@ class FlexModel:
     n_per: int = struct.field(pytree_node=False)
 
     @property
+    def tetwise(self) -> bool:
+        """Whether the engine works tet by tet: a mesh loaded without layer-pair edge fields (``pair_edges``
+        empty; :func:`mjx_dlo.sim.scene.load` does so above :data:`PAIR_MAX_PER` vertices per layer, where the
+        pair fields and their unrolled kernels would be large)."""
+        return not self.pair_edges
+
+    @property
     def n_free_layers(self) -> int:
         return self.n_layers - 2
 
@@ -94,6 +116,29 @@ class FlexModel:
         return slice((self.n_layers - 1) * self.n_per, self.n_layers * self.n_per)
 
 
+def layer_fields(
+    tets: np.ndarray, stiffness: np.ndarray, rest_sq: np.ndarray, n_layers: int, n_per: int
+) -> dict:
+    """The layer-pair fields of :class:`FlexModel` (:func:`pair_topology`) for sections of up to
+    :data:`PAIR_MAX_PER` vertices per layer; empty ones (a :attr:`FlexModel.tetwise` mesh) for larger sections,
+    whose tets need only join adjacent layers (:func:`check_layered`)."""
+    if n_per <= PAIR_MAX_PER:
+        return pair_topology(tets, stiffness, rest_sq, n_layers, n_per)
+    check_layered(tets, n_per)
+    empty = np.zeros((0,))
+    return {"pair_stiffness": empty, "pair_rest_sq": empty, "pair_root": empty, "pair_edges": (), "tet_edges": ()}
+
+
+def check_layered(tets: np.ndarray, n_per: int) -> np.ndarray:
+    """The lower layer (ntet,) of each of ``tets`` (ntet, 4); raises ValueError unless every tet joins adjacent
+    node layers only and the tets are sorted by layer pair (what makes the Hessian block-tridiagonal)."""
+    layer = tets // n_per
+    lo = layer.min(axis=1)
+    if np.any(layer.max(axis=1) - lo > 1) or np.any(np.diff(lo) < 0):
+        raise ValueError("tetrahedra must join adjacent node layers only, sorted by layer pair")
+    return lo
+
+
 def pair_topology(
     tets: np.ndarray, stiffness: np.ndarray, rest_sq: np.ndarray, n_layers: int, n_per: int
 ) -> dict:
@@ -107,10 +152,7 @@ def pair_topology(
     (shifted by a layer), or two tets disagree on an edge's rest length: then the Hessian is not
     block-tridiagonal with a repeating pattern.
     """
-    layer = tets // n_per
-    lo = layer.min(axis=1)
-    if np.any(layer.max(axis=1) - lo > 1) or np.any(np.diff(lo) < 0):
-        raise ValueError("tetrahedra must join adjacent node layers only, sorted by layer pair")
+    lo = check_layered(tets, n_per)
     n_pairs = n_layers - 1
     if len(tets) % n_pairs:
         raise ValueError("every layer pair must hold the same number of tetrahedra")
@@ -257,32 +299,58 @@ def _scatter_edges(fm: FlexModel, fe: jax.Array, nvert: int) -> jax.Array:
     return out.at[ids[..., 1]].add(fe)
 
 
+def _vectors(fm: FlexModel, x: jax.Array) -> jax.Array:
+    """Edge vectors of ``x`` (nvert, 3): the layer pairs' distinct edges (3, pairs, ne) (:func:`_pair_edge_vectors`)
+    or, on a :attr:`FlexModel.tetwise` mesh, every tet's (ntet, 6, 3) (:func:`_edges`), m."""
+    return _edges(fm, x) if fm.tetwise else _pair_edge_vectors(fm, x)
+
+
+def _dot(fm: FlexModel, a: jax.Array, b: jax.Array) -> jax.Array:
+    """Per-edge dot products of two :func:`_vectors` arrays."""
+    return jnp.sum(a * b, axis=-1) if fm.tetwise else _dot3(a, b)
+
+
+def _strain(fm: FlexModel, g: jax.Array) -> jax.Array:
+    """s_e = |g_e|^2 - L0_e^2 of :func:`_vectors`' edges, m^2."""
+    return _dot(fm, g, g) - (fm.rest_sq if fm.tetwise else fm.pair_rest_sq)
+
+
+def _times_stiffness(fm: FlexModel, s: jax.Array) -> jax.Array:
+    """K s per tet or C s per layer pair (:func:`_pair_tension`) of per-edge values ``s``, N/m for strains."""
+    return jnp.einsum("pef,pf->pe", fm.stiffness if fm.tetwise else fm.pair_stiffness, s)
+
+
+def _edge_forces(fm: FlexModel, w: jax.Array, g: jax.Array) -> jax.Array:
+    """Vertex forces (nvert, 3) of edge forces -w_e g_e on e0 and +w_e g_e on e1 (``w`` per edge of ``g``)."""
+    return _scatter_edges(fm, w[..., None] * g, fm.x0.shape[0]) if fm.tetwise else _pair_forces(fm, w, g)
+
+
 def elastic_force(fm: FlexModel, x: jax.Array) -> jax.Array:
     """Elastic force on every vertex, (nvert, 3) N; equals MuJoCo's ``d.qfrc_spring``."""
-    g = _pair_edge_vectors(fm, x)
-    return _pair_forces(fm, _pair_tension(fm, _pair_strain(fm, g)), g)
+    g = _vectors(fm, x)
+    return _edge_forces(fm, _times_stiffness(fm, _strain(fm, g)), g)
 
 
 def damping_force(fm: FlexModel, x: jax.Array, v: jax.Array) -> jax.Array:
     """Rayleigh damping force (nvert, 3) N at positions x (m), velocities v (m/s); equals ``d.qfrc_damper``."""
-    g = _pair_edge_vectors(fm, x)
-    dv = _pair_edge_vectors(fm, v)
-    length = jnp.sqrt(_dot3(g, g))
-    ldot = _dot3(g, dv) / length
+    g = _vectors(fm, x)
+    dv = _vectors(fm, v)
+    length = jnp.sqrt(_dot(fm, g, g))
+    ldot = _dot(fm, g, dv) / length
     sd = fm.damping * (2.0 * length * ldot - fm.timestep * ldot**2)
-    return _pair_forces(fm, _pair_tension(fm, sd), g)
+    return _edge_forces(fm, _times_stiffness(fm, sd), g)
 
 
 def edge_tensions(fm: FlexModel, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """The pair edges' vectors ``g`` and tensions ``t`` at ``x`` (nvert, 3) m: what :func:`net_force` and
+    """The edges' vectors ``g`` and tensions ``t`` at ``x`` (nvert, 3) m: what :func:`net_force` and
     :func:`line_energy` take, computed once for both."""
-    g = _pair_edge_vectors(fm, x)
-    return g, _pair_tension(fm, _pair_strain(fm, g))
+    g = _vectors(fm, x)
+    return g, _times_stiffness(fm, _strain(fm, g))
 
 
 def net_force(fm: FlexModel, g: jax.Array, t: jax.Array) -> jax.Array:
     """Elastic plus gravity force on every vertex (nvert, 3) N from :func:`edge_tensions`' ``g`` and ``t``."""
-    return _pair_forces(fm, t, g) + gravity_force(fm)
+    return _edge_forces(fm, t, g) + gravity_force(fm)
 
 
 def gravity_force(fm: FlexModel) -> jax.Array:
@@ -292,8 +360,8 @@ def gravity_force(fm: FlexModel) -> jax.Array:
 
 def energy(fm: FlexModel, x: jax.Array) -> jax.Array:
     """Potential energy (elastic 1/4 s^T C s plus gravity), J. Its negative gradient is the total force."""
-    s = _pair_strain(fm, _pair_edge_vectors(fm, x))
-    elastic = 0.25 * jnp.sum(s * _pair_tension(fm, s))
+    s = _strain(fm, _vectors(fm, x))
+    elastic = 0.25 * jnp.sum(s * _times_stiffness(fm, s))
     return elastic - jnp.sum(fm.mass[:, None] * fm.gravity[None, :] * x)
 
 
@@ -302,16 +370,15 @@ def line_energy(fm: FlexModel, x: jax.Array, g: jax.Array, t: jax.Array, dx: jax
 
     The strains are quadratic in a, so the elastic energy is a quartic (gravity adds to c1). The
     differences come without the cancellation of subtracting two energies, and one evaluation serves every
-    trial step length. ``g``, ``t``: pair edges and tensions at x (:func:`_pair_edge_vectors`,
-    :func:`_pair_tension`); dx (nvert, 3).
+    trial step length. ``g``, ``t``: edges and tensions at x (:func:`edge_tensions`); dx (nvert, 3).
     Returns: (E(x), (4,) coefficients c1..c4), J and J/m^k.
     """
-    dg = _pair_edge_vectors(fm, dx)
-    s0 = _pair_strain(fm, g)
-    s1 = 2.0 * _dot3(g, dg)
-    s2 = _dot3(dg, dg)
-    k1 = _pair_tension(fm, s1)
-    k2 = _pair_tension(fm, s2)
+    dg = _vectors(fm, dx)
+    s0 = _strain(fm, g)
+    s1 = 2.0 * _dot(fm, g, dg)
+    s2 = _dot(fm, dg, dg)
+    k1 = _times_stiffness(fm, s1)
+    k2 = _times_stiffness(fm, s2)
     weight = fm.mass[:, None] * fm.gravity[None, :]
     e0 = 0.25 * jnp.sum(s0 * t) - jnp.sum(weight * x)
     c1 = 0.5 * jnp.sum(s1 * t) - jnp.sum(weight * dx)
@@ -348,6 +415,8 @@ def hessian_blocks(
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
       upper: (n_free_layers - 1, 3 n_per, 3 n_per) blocks H[k, k+1] (H[k+1, k] is their transpose).
     """
+    if fm.tetwise:
+        return _tet_hessian_blocks(fm, x, compressive)
     st = _static(fm)
     n, nb, n_pairs = fm.n_per, fm.block, fm.n_layers - 1
     g = _pair_edge_vectors(fm, x)
@@ -372,6 +441,33 @@ def hessian_blocks(
     diag = _gram(z_up[:-1], z_up[:-1]) + _gram(z_lo[1:], z_lo[1:]) + kron_eye(geo[:-1, n:, n:] + geo[1:, :n, :n])
     upper = _gram(z_lo[1:-1], z_up[1:-1]) + kron_eye(geo[1:-1, :n, n:])
     return diag, upper
+
+
+def _tet_hessian_blocks(fm: FlexModel, x: jax.Array, compressive: jax.Array | float) -> tuple[jax.Array, jax.Array]:
+    """:func:`hessian_blocks` tet by tet (:attr:`FlexModel.tetwise` meshes): each tet's 12 x 12 H,
+
+      H_t[(a, i), (b, j)] = 2 sum_ef sigma_ea g_ei K_ef sigma_fb g_fj + sum_e tau_e sigma_ea sigma_eb delta_ij,
+
+    added into the diagonal and upper blocks at its vertices' layers and slots (terms at the pinned or held
+    layers dropped; a term whose first vertex lies a layer above its second is the transpose of one kept)."""
+    g = _edges(fm, x)
+    t = _tension(fm, g)
+    exact = isinstance(compressive, (int, float)) and compressive == 1.0
+    tau = t if exact else jnp.maximum(t, 0.0) + compressive * jnp.minimum(t, 0.0)
+    gv = jnp.einsum("tei,ea->teai", g, TET_INCIDENCE)  # (ntet, 6, 4, 3): sigma_ea g_e
+    h = 2.0 * jnp.einsum("teai,tef,tfbj->tabij", gv, fm.stiffness, gv)
+    geo = jnp.einsum("te,ea,eb->tab", tau, TET_INCIDENCE, TET_INCIDENCE)
+    h = h + geo[..., None, None] * jnp.eye(3)  # (ntet, 4, 4, 3, 3)
+    n, nf = fm.n_per, fm.n_free_layers
+    layer, slot = fm.tets // n, fm.tets % n
+    la, lb = layer[:, :, None], layer[:, None, :]
+    keep = (la >= 1) & (la <= nf) & (lb <= nf) & ((lb == la) | (lb == la + 1))
+    blocks = 2 * nf - 1  # the diagonal blocks, then the upper ones
+    block = jnp.where(lb == la, la - 1, nf + la - 1)
+    dest = jnp.where(keep, (block * n + slot[:, :, None]) * n + slot[:, None, :], blocks * n * n)
+    out = jnp.zeros((blocks * n * n + 1, 3, 3), h.dtype).at[dest.reshape(-1)].add(h.reshape(-1, 3, 3))
+    out = out[:-1].reshape(blocks, n, n, 3, 3).transpose(0, 1, 3, 2, 4).reshape(blocks, 3 * n, 3 * n)
+    return out[:nf], out[nf:]
 
 
 def _gram(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -416,7 +512,7 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
       (L^-1, M): the inverses (n, b, b) of the L_k, and M (n-1, b, b), the transposed sub-diagonal blocks of L.
       Not positive definite: NaN entries (as ``jnp.linalg.cholesky``).
     """
-    inv0 = _lower_inverse(_cholesky(diag[0]))
+    inv0 = _inverse_factor(diag[0])
 
     # A fori_loop indexing the blocks, not a lax.scan over them: under vmap a scan's inputs and outputs are
     # transposed to put the block axis first, and XLA fuses the Hessian's assembly into those transposes
@@ -428,11 +524,22 @@ def block_cholesky(diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Ar
     def body(k, carry):
         invs, ms = carry
         m = at(invs, k) @ at(upper, k)
-        schur = at(diag, k + 1) - _gram(m, m)
-        return put(invs, _lower_inverse(_cholesky(schur)), k + 1), put(ms, m, k)
+        gram = _gram(m, m) if m.shape[-1] <= UNROLL_MAX_BLOCK else jnp.swapaxes(m, -1, -2) @ m
+        return put(invs, _inverse_factor(at(diag, k + 1) - gram), k + 1), put(ms, m, k)
 
     init = (jnp.zeros_like(diag).at[0].set(inv0), jnp.zeros_like(upper))
     return jax.lax.fori_loop(0, diag.shape[0] - 1, body, init)
+
+
+def _inverse_factor(a: jax.Array) -> jax.Array:
+    """L^-1 of the Cholesky factor L of the symmetric ``a`` (..., b, b), NaN where it is not positive definite:
+    written out (:func:`_lower_inverse`) up to :data:`UNROLL_MAX_BLOCK`, by LAPACK's triangular solve beyond."""
+    lower = _cholesky(a)
+    b = a.shape[-1]
+    if b <= UNROLL_MAX_BLOCK:
+        return _lower_inverse(lower)
+    eye = jnp.broadcast_to(jnp.eye(b, dtype=a.dtype), a.shape)
+    return jax.lax.linalg.triangular_solve(lower, eye, left_side=True, lower=True)
 
 
 def _cholesky(a: jax.Array) -> jax.Array:

@@ -111,13 +111,15 @@ def with_material(model: SceneModel, young: jax.Array | float | None = None, mas
                              "its Poisson's ratio cannot be changed")
         e = model.params.young if young is None else jnp.asarray(young, jnp.float64)
         la, mu = lame(e, jnp.asarray(poisson, jnp.float64))
-        pair = _combine(basis["pair_stiffness"], la, mu)
-        fm = fm.replace(stiffness=_combine(basis["stiffness"], la, mu), pair_stiffness=pair,
-                        pair_root=flex.pair_root(fm, jax.lax.stop_gradient(pair)))
+        fm = fm.replace(stiffness=_combine(basis["stiffness"], la, mu))
+        if not fm.tetwise:
+            pair = _combine(basis["pair_stiffness"], la, mu)
+            fm = fm.replace(pair_stiffness=pair, pair_root=flex.pair_root(fm, jax.lax.stop_gradient(pair)))
     elif young is not None:
         ratio = jnp.asarray(young, jnp.float64) / model.params.young
-        fm = fm.replace(stiffness=fm.stiffness * ratio, pair_stiffness=fm.pair_stiffness * ratio,
-                        pair_root=fm.pair_root * jnp.sqrt(ratio))
+        fm = fm.replace(stiffness=fm.stiffness * ratio)
+        if not fm.tetwise:
+            fm = fm.replace(pair_stiffness=fm.pair_stiffness * ratio, pair_root=fm.pair_root * jnp.sqrt(ratio))
     if mass is not None:
         fm = fm.replace(mass=fm.mass * (jnp.asarray(mass, jnp.float64) / model.params.mass))
     if gravity is not None:

@@ -13,8 +13,10 @@ gripper holds it rigidly), which is ``SceneModel.mj_model`` and what MuJoCo's C 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -42,9 +44,10 @@ PAPER_SPACING = 0.064375
 
 #: The named meshes of ``load(mesh=...)``: (nodes along each side of the section, layers per paper layer gap).
 #: ``paper``: one linear tetrahedron across, 6.4 cm layers (the paper's resolution, the default); ``fine``: three
-#: tetrahedra across and 1.6 cm layers, elements near cubes (``python -m mjx_dlo.sim.beam`` measures both against
-#: beam theory).
-MESHES = {"paper": (2, 1), "fine": (4, 4)}
+#: tetrahedra across and 1.6 cm layers, elements near cubes; ``converged``: eleven across and 5.4 mm layers, the
+#: bar that bends and buckles as beam theory says (within 5 % and 1 %; ``python -m mjx_dlo.sim.beam`` measures
+#: each against beam theory), worked tet by tet (:attr:`mjx_dlo.sim.flex.FlexModel.tetwise`).
+MESHES = {"paper": (2, 1), "fine": (4, 4), "converged": (12, 12)}
 
 
 def mesh_overrides(mesh: str, length: float = 1.03) -> dict[str, int]:
@@ -100,8 +103,8 @@ class SceneParams:
             "damping": p.damping >= 0,
             "mass": p.mass > 0,
             "width": 0.0 < p.width < 0.5,
-            "layers": 3 <= p.layers <= 200,
-            "section_nodes": 2 <= p.section_nodes <= 8,
+            "layers": 3 <= p.layers <= 400,
+            "section_nodes": 2 <= p.section_nodes <= 16,
             "timestep": 0.0 < p.timestep <= 0.1,
         }
         bad = [f"{k}={getattr(p, k)!r}" for k, ok in checks.items() if not ok]
@@ -218,12 +221,22 @@ class Features:
 class CompiledScene:
     """MuJoCo's compiled model of a scene, compared by the scene's hash: a static field of :class:`SceneModel`
     equal for two loads of the same scene, so a program jitted with the model as an argument compiles once
-    for both (an ``MjModel`` compares by identity)."""
+    for both (an ``MjModel`` compares by identity).
 
-    __slots__ = ("model", "scene_hash")
+    ``model`` is an ``MjModel`` or a function that compiles it, called the first time ``.model`` is read (the
+    scene of a bar meshed too finely for MuJoCo's C engine to be worth compiling unless asked for)."""
 
-    def __init__(self, model: mujoco.MjModel, scene_hash: str):
-        self.model, self.scene_hash = model, scene_hash
+    __slots__ = ("_model", "_build", "scene_hash")
+
+    def __init__(self, model: mujoco.MjModel | Callable[[], mujoco.MjModel], scene_hash: str):
+        self._model, self._build = (None, model) if callable(model) else (model, None)
+        self.scene_hash = scene_hash
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        if self._model is None:
+            self._model = self._build()
+        return self._model
 
     def __eq__(self, other) -> bool:
         return isinstance(other, CompiledScene) and other.scene_hash == self.scene_hash
@@ -293,12 +306,13 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
     k[:, iu[0], iu[1]] = packed
     k[:, iu[1], iu[0]] = packed
     g = x0[tets[:, flex.TET_EDGES[:, 0]]] - x0[tets[:, flex.TET_EDGES[:, 1]]]
-    mass = m.body_mass[m.flex_vertbodyid[order]]
+    body = m.flex_vertbodyid[order]
+    # pinned vertices sit on the world body: MuJoCo's flexcomp spreads the mass evenly over the vertices
+    mass = np.where(body == 0, p.mass / len(order), m.body_mass[body])
     n_per = p.section_nodes**2
-    mass[:n_per] = mass[n_per]  # pinned vertices sit on the world body: give them the bar's vertex mass
     f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
     rest_sq = np.sum(g * g, axis=-1)
-    pairs = flex.pair_topology(tets, k, rest_sq, p.layers, n_per)
+    pairs = flex.layer_fields(tets, k, rest_sq, p.layers, n_per)
     return flex.FlexModel(
         x0=f64(x0),
         tets=jnp.asarray(tets, jnp.int32),
@@ -354,8 +368,59 @@ def feature_points(sm: SceneModel, x: jax.Array) -> jax.Array:
     return lo + ft.weight[:, None] * (hi - lo)
 
 
+def _pin_layers(xml: str, p: SceneParams, first: int, last: int) -> str:
+    """The scene MJCF with the bar's node layers ``first`` .. ``last`` pinned too: their vertices then sit on the
+    world body, with no bodies or joints of their own (the vertex masses, stiffness and rest lengths MuJoCo
+    compiles are those of the unpinned bar)."""
+    root = ET.fromstring(xml)
+    n = p.section_nodes - 1
+    ET.SubElement(root.find(".//flexcomp"), "pin").set("gridrange", f"0 0 {first} {n} {n} {last}")
+    return ET.tostring(root, encoding="unicode")
+
+
+def _compile(xml: str) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
+    try:
+        spec = mujoco.MjSpec.from_string(xml)
+        m = spec.compile()
+    except Exception as err:  # mujoco raises ValueError with the compiler's message
+        raise ValueError(f"MuJoCo could not compile the scene: {err}") from err
+    if m.nflex != 1:
+        raise ValueError(f"the scene must hold exactly one flex, found {m.nflex}")
+    return spec, m
+
+
+def _vertex_order(m: mujoco.MjModel, p: SceneParams) -> np.ndarray:
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    return _layer_order(d.flexvert_xpos, p)
+
+
+def _held_model(xml: str, p: SceneParams) -> tuple[mujoco.MjModel, np.ndarray, mujoco.MjModel]:
+    """MuJoCo's scene with the bar's top layer on the hand (:func:`_attach_to_hand`), the JAX vertex order, and
+    the model it was made from (top layer pinned, the rest of the bar free)."""
+    spec, m_free = _compile(_pin_layers(xml, p, p.layers - 1, p.layers - 1))
+    order = _vertex_order(m_free, p)
+    _attach_to_hand(spec, m_free, order, p.section_nodes**2)
+    m_held = spec.compile()
+    # MuJoCo computes the rest geometry with the arm at qpos0 (not home): use the bar's own rest state.
+    m_held.flex_stiffness[:] = m_free.flex_stiffness
+    m_held.flexedge_length0[:] = m_free.flexedge_length0
+    return m_held, order, m_free
+
+
+def _checked_held_model(xml: str, p: SceneParams, arm: robot.Arm) -> mujoco.MjModel:
+    """:func:`_held_model`'s scene for a :class:`SceneModel` whose ``arm`` was read off the pinned bar: checks that
+    the arm's joints sit where that model's addresses say."""
+    m_held = _held_model(xml, p)[0]
+    full = robot.arm_from_model(m_held)
+    if (full.qpos_adr, full.dof_adr) != (arm.qpos_adr, arm.dof_adr):
+        raise RuntimeError("the arm's joints are not where the scene model expects them")
+    return m_held
+
+
 def _attach_to_hand(spec: mujoco.MjSpec, m: mujoco.MjModel, order: np.ndarray, n_per: int) -> None:
-    """Re-assign the bar's top-layer vertices to the ``hand`` body (rigid grasp), in place.
+    """Re-assign the bar's top-layer vertices (pinned, :func:`_pin_layers`) to the ``hand`` body (rigid
+    grasp), in place.
 
     The vertices are placed in the hand frame where they are with the arm at home.
     """
@@ -369,14 +434,11 @@ def _attach_to_hand(spec: mujoco.MjSpec, m: mujoco.MjModel, order: np.ndarray, n
     fl = spec.flexes[0]
     verts = np.asarray(fl.vert, dtype=float).reshape(-1, 3)
     bodies = list(fl.vertbody)
-    names = [bodies[v] for v in order[-n_per:]]
     for v in order[-n_per:]:
         bodies[v] = "hand"
         verts[v] = rot.T @ (d.flexvert_xpos[v] - pos)
     fl.vertbody = bodies
     fl.vert = verts.reshape(-1).tolist()
-    for name in names:  # only after the flex stopped referring to them (deleting first drops the flex)
-        spec.delete(spec.body(name))
 
 
 def load(
@@ -408,24 +470,25 @@ def load(
         overrides.update(mesh_overrides(mesh, overrides.get("length", base.length)))
     p = dataclasses.replace(base, **overrides).resolved()
     xml = scene_xml(p, Path(scene_path) if scene_path is not None else None)
-    try:
-        spec = mujoco.MjSpec.from_string(xml)
-        m_free = spec.compile()
-    except Exception as err:  # mujoco raises ValueError with the compiler's message
-        raise ValueError(f"MuJoCo could not compile the scene: {err}") from err
-    if m_free.nflex != 1:
-        raise ValueError(f"the scene must hold exactly one flex, found {m_free.nflex}")
-    d = mujoco.MjData(m_free)
-    mujoco.mj_forward(m_free, d)
-    order = _layer_order(d.flexvert_xpos, p)
-    fm = _flex_model(m_free, order, p)
-
-    _attach_to_hand(spec, m_free, order, fm.n_per)
-    m_held = spec.compile()
-    # MuJoCo computes the rest geometry with the arm at qpos0 (not home): use the bar's own rest state.
-    m_held.flex_stiffness[:] = m_free.flex_stiffness
-    m_held.flexedge_length0[:] = m_free.flexedge_length0
-    arm = robot.arm_from_model(m_held)
+    scene_hash = physics_hash(xml)
+    if p.section_nodes**2 <= flex.PAIR_MAX_PER:
+        m_held, order, m_free = _held_model(xml, p)
+        fm = _flex_model(m_free, order, p)
+        arm = robot.arm_from_model(m_held)
+        compiled = CompiledScene(m_held, scene_hash)
+    else:
+        # A bar meshed this finely is read off a compile with every vertex pinned: MuJoCo's stiffness and rest
+        # geometry without a free bar's 3 dofs per vertex, for which MuJoCo's compile and data take minutes and
+        # gigabytes. The scene with the bar free is compiled when first asked for (SceneModel.mj_model).
+        _, m_bar = _compile(_pin_layers(xml, p, 0, p.layers - 1))
+        order = _vertex_order(m_bar, p)
+        fm = _flex_model(m_bar, order, p)
+        # The bar's free vertices (3 slide joints each) come before the arm in the scene with the bar free.
+        shift = 3 * fm.n_per * fm.n_free_layers
+        arm = robot.arm_from_model(m_bar)
+        arm = arm.replace(qpos_adr=tuple(a + shift for a in arm.qpos_adr),
+                          dof_adr=tuple(a + shift for a in arm.dof_adr))
+        compiled = CompiledScene(functools.partial(_checked_held_model, xml, p, arm), scene_hash)
 
     home = np.asarray(robot.HOME_Q)
     tcp_pos, tcp_rot = robot.tcp_pose(arm, jnp.asarray(home))
@@ -438,9 +501,9 @@ def load(
         held_local=jnp.asarray(held_local),
         home_q=jnp.asarray(home),
         params=p,
-        compiled=CompiledScene(m_held, physics_hash(xml)),
+        compiled=compiled,
         vert_order=tuple(int(i) for i in order),
-        scene_hash=physics_hash(xml),
+        scene_hash=scene_hash,
         opt=opt if opt is not None else Options(),
     )
 
