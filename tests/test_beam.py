@@ -84,3 +84,26 @@ def test_the_converged_bar_bends_and_buckles_as_beam_theory_says():
     onset = beam.linear_buckling(model)
     assert onset["load"] / th.euler_load == pytest.approx(1.0, abs=0.10), onset
     assert onset["drop"] / th.euler_drop == pytest.approx(1.0, abs=0.10), onset
+
+
+def test_settled_features_at_the_bending_poses(coarse):
+    """The bending poses of ``beam.POSES`` have one equilibrium: reached in one static solve or in three
+    increments, the feature points agree to a micron; the 10 cm moves carry the top feature point along with
+    the gripper (the 0.5 rad turns shift it less)."""
+    model = coarse["model"]
+    one = beam.settled_features(model)
+    three = beam.settled_features(model, increments=3)
+    assert one.shape == (len(beam.POSES), 4, 3)
+    np.testing.assert_allclose(one, three, atol=1e-6)
+    home = np.asarray(scene.feature_points(model, model.flex.x0))
+    assert 0.08 < one[0, 3, 0] - home[3, 0] < 0.10 and abs(one[0, 3, 1] - home[3, 1]) < 1e-3
+    assert 0.08 < one[1, 3, 1] - home[3, 1] < 0.10 and abs(one[1, 3, 0] - home[3, 0]) < 1e-3
+
+
+def test_ladder_table_rows_and_markdown():
+    rows = beam.ladder_table(["2x17", "3x9"], onset=False, features=True)
+    assert [r["mesh"] for r in rows] == ["2x2x17", "3x3x9"]
+    key = "features vs 3x3x9 mm"
+    assert rows[1][key] == 0.0 and rows[0][key] > 0.0
+    table = beam.markdown(rows).splitlines()
+    assert table[0].startswith("| mesh | vertices |") and key in table[0] and len(table) == 4

@@ -243,7 +243,7 @@ def linear_buckling(model: SceneModel, probe: float = 1e-3, limit: float = 0.08,
     return {"drop": drop, "load": -float(_grip(fm, x1)[2]) * drop / probe}
 
 
-def ladder_table(meshes=LADDER, onset: bool = True, features: bool = True, progress=None) -> list[dict]:
+def ladder_table(meshes=LADDER, onset: bool = True, features: bool = False, progress=None) -> list[dict]:
     """One row per mesh: stiffness and buckling onset against theory (ratios), the largest distance of its
     :func:`settled_features` from the last mesh's (mm), and the seconds it took. ``progress(row)`` is called
     as each row is done (without the feature distance, known only at the end)."""
@@ -312,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--meshes", nargs="+", default=list(LADDER), metavar="MESH",
                     help="section nodes x layers (e.g. 2x17 3x33) or mesh names (paper, fine); default the ladder")
     ap.add_argument("--no-onset", action="store_true", help="no buckling onset")
-    ap.add_argument("--no-features", action="store_true", help="no feature points at the poses of beam.POSES")
+    ap.add_argument("--features", action="store_true",
+                    help="also the feature points at the poses of beam.POSES against the last mesh's")
     ap.add_argument("--plot", metavar="PNG", help="write the convergence plot (convergence_plot) here")
     args = ap.parse_args(argv)
     for m in args.meshes:
@@ -329,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     def show(row):
         print("  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()), flush=True)
 
-    rows = ladder_table(meshes, onset=not args.no_onset, features=not args.no_features, progress=show)
+    rows = ladder_table(meshes, onset=not args.no_onset, features=args.features, progress=show)
     print("\n" + markdown(rows))
     if args.plot:
         convergence_plot(rows, args.plot)
