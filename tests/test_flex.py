@@ -265,8 +265,7 @@ def test_line_minimiser_is_the_energy_minimum_along_the_line(model, softness):
     """statics.line_minimiser, from the quartic's coefficients, against flex.energy on a fine grid of lengths."""
     fm = model.flex
     x, _, dx = _soft_factor_direction(fm, np.random.default_rng(3), softness)
-    g = flex._pair_edge_vectors(fm, x)
-    _, c = flex.line_energy(fm, x, g, flex._pair_tension(fm, flex._pair_strain(fm, g)), dx)
+    _, c = flex.line_energy(fm, x, *flex.edge_tensions(fm, x), dx)
     grid = np.linspace(1 / 16, 2.0, 3001)
     e = _energy_along(fm, x, dx, grid)
     ref = grid[np.argmin(e)]

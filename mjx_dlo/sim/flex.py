@@ -260,16 +260,6 @@ def _dot3(a: jax.Array, b: jax.Array) -> jax.Array:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _pair_strain(fm: FlexModel, g: jax.Array) -> jax.Array:
-    """s_e = |g_e|^2 - L0_e^2: (pairs, ne), m^2."""
-    return _dot3(g, g) - fm.pair_rest_sq
-
-
-def _pair_tension(fm: FlexModel, s: jax.Array) -> jax.Array:
-    """T = C s per pair edge (the tets' t = K s summed over the tets sharing the edge): (pairs, ne), N/m."""
-    return jnp.einsum("pef,pf->pe", fm.pair_stiffness, s)
-
-
 def _pair_forces(fm: FlexModel, w: jax.Array, g: jax.Array) -> jax.Array:
     """Vertex forces (nvert, 3) of edge forces -w_e g_e on e0 and +w_e g_e on e1; w (pairs, ne), g as
     :func:`_pair_edge_vectors`."""
@@ -316,7 +306,8 @@ def _strain(fm: FlexModel, g: jax.Array) -> jax.Array:
 
 
 def _times_stiffness(fm: FlexModel, s: jax.Array) -> jax.Array:
-    """K s per tet or C s per layer pair (:func:`_pair_tension`) of per-edge values ``s``, N/m for strains."""
+    """K s per tet, or C s per layer pair (the tets' t = K s summed over the tets sharing each edge), of per-edge
+    values ``s``: tensions (N/m) for strains."""
     return jnp.einsum("pef,pf->pe", fm.stiffness if fm.tetwise else fm.pair_stiffness, s)
 
 
@@ -420,9 +411,9 @@ def hessian_blocks(
     st = _static(fm)
     n, nb, n_pairs = fm.n_per, fm.block, fm.n_layers - 1
     g = _pair_edge_vectors(fm, x)
-    s = _pair_strain(fm, g)
+    s = _strain(fm, g)
     if isinstance(compressive, (int, float)) and compressive == 1.0:
-        tau = _pair_tension(fm, s)
+        tau = _times_stiffness(fm, s)
     else:
         kt = fm.stiffness.reshape(n_pairs, *st["tet"].shape, 6)
         t = jnp.einsum("ptef,ptf->pte", kt, s[:, st["tet"]])  # the tets' own tensions
