@@ -394,7 +394,7 @@ def plot_bar_3d(
         raise ValueError(f"state.x must be ({len(model.vert_order)}, 3), got {x.shape}")
     feats = np.asarray(scene.feature_points(model, jnp.asarray(x)))
     goals = None if goal_points is None else np.asarray(goal_points, dtype=float).reshape(-1, 3)
-    axis = x.reshape(model.flex.n_layers, model.flex.n_per, 3).mean(axis=1)
+    axis = x[: model.flex.n_layers * model.flex.n_per].reshape(model.flex.n_layers, model.flex.n_per, 3).mean(axis=1)
 
     fig = Figure(figsize=(5.5, 6.0), dpi=110)
     ax = fig.add_subplot(projection="3d")

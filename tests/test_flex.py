@@ -95,21 +95,36 @@ def random_state(fm: flex.FlexModel, rng: np.random.Generator, dx: float = 0.01,
     """Rest shape with the free vertices perturbed by N(0, dx) m and moving at N(0, dv) m/s."""
     x = np.asarray(fm.x0).copy()
     v = np.zeros_like(x)
-    nfree = x[fm.free].shape
-    x[fm.free] += rng.normal(0.0, dx, nfree)
-    v[fm.free] = rng.normal(0.0, dv, nfree)
+    moving = free_vertices(fm)
+    x[moving] += rng.normal(0.0, dx, (len(moving), 3))
+    v[moving] = rng.normal(0.0, dv, (len(moving), 3))
     return x, v
 
 
-@pytest.fixture(scope="module", params=["paper", "5x9"])
+@pytest.fixture(scope="module", params=["paper", "5x9", "authors"])
 def any_mesh(request, model):
-    """The default scene and one whose 5 x 5 section the engine handles tet by tet (``FlexModel.tetwise``, blocks
-    above ``UNROLL_MAX_BLOCK`` factorised by LAPACK)."""
+    """The default scene, one whose 5 x 5 section the engine handles tet by tet (``FlexModel.tetwise``, blocks
+    above ``UNROLL_MAX_BLOCK`` factorised by LAPACK), and the authors' mesh and attachment (centre nodes outside
+    the layers; the top layer partly held, ``FlexModel.masked``)."""
     if request.param == "paper":
         return model
+    if request.param == "authors":
+        m = scene.load(mesh="authors", attachment="authors")
+        assert m.flex.tetwise and m.flex.masked and m.flex.x0.shape[0] > m.flex.n_layers * m.flex.n_per
+        return m
     m = scene.load(mesh=request.param)
     assert m.flex.tetwise and m.flex.block > flex.UNROLL_MAX_BLOCK
     return m
+
+
+def free_vertices(fm: flex.FlexModel) -> np.ndarray:
+    """The vertices that move: neither pinned nor held."""
+    return np.setdiff1d(np.arange(fm.x0.shape[0]), [*fm.pinned_ids, *fm.held_ids])
+
+
+def free_dofs(fm: flex.FlexModel) -> np.ndarray:
+    """Positions of the moving vertices' dofs in the blocks' flattened (n_free_layers * 3 n_per) vector."""
+    return np.flatnonzero(fm.free_dofs.reshape(-1))
 
 
 @pytest.fixture(scope="module")
@@ -158,8 +173,8 @@ def test_forces_match_mujoco_full_scene(any_mesh, jfuncs):
     d = mujoco.MjData(m)
     dofs = mujoco_backend.vertex_dofs(any_mesh)
     free = dofs[:, 0] >= 0
-    # Exactly the JAX free vertices have slide joints (the pinned and held layers have none).
-    np.testing.assert_array_equal(np.flatnonzero(free), np.arange(fm.n_layers * fm.n_per)[fm.free])
+    # Exactly the JAX free vertices have slide joints (the pinned and held ones have none).
+    np.testing.assert_array_equal(np.flatnonzero(free), free_vertices(fm))
     rng = np.random.default_rng(1)
     home = np.asarray(robot.HOME_Q)
     for k in range(N_STATES):
@@ -400,10 +415,12 @@ def test_hessian_matvec_equals_blocks(any_mesh, jfuncs, deformed_states):
         dense = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
         np.testing.assert_allclose(dense, dense.T, rtol=0, atol=1e-9 * np.abs(dense).max())
         u = np.zeros_like(x)
-        u[fm.free] = rng.normal(size=u[fm.free].shape)
-        hu = np.asarray(jfuncs["matvec"](fm, jnp.asarray(x), jnp.asarray(u)))
-        ref = dense @ u[fm.free].reshape(-1)
-        assert rel_err(hu[fm.free].reshape(-1), ref) <= 1e-10, rel_err(hu[fm.free].reshape(-1), ref)
+        moving = free_vertices(fm)
+        u[moving] = rng.normal(size=u[moving].shape)
+        hu = np.asarray(jfuncs["matvec"](fm, jnp.asarray(x), jnp.asarray(u)))[fm.free].reshape(-1)
+        k = free_dofs(fm)
+        ref = dense[np.ix_(k, k)] @ u[fm.free].reshape(-1)[k]
+        assert rel_err(hu[k], ref) <= 1e-10, rel_err(hu[k], ref)
         # The matvec over all vertices is the product with a symmetric matrix: <a, H b> = <b, H a>.
         a, b = rng.normal(size=x.shape), rng.normal(size=x.shape)
         ahb = np.sum(a * np.asarray(jfuncs["matvec"](fm, jnp.asarray(x), jnp.asarray(b))))
@@ -414,13 +431,17 @@ def test_hessian_matvec_equals_blocks(any_mesh, jfuncs, deformed_states):
 def test_exact_hessian_blocks_equal_autodiff(any_mesh, jfuncs, deformed_states):
     fm = any_mesh.flex
     nv = fm.x0.shape[0]
-    free_dofs = (np.arange(nv)[fm.free][:, None] * 3 + np.arange(3)).reshape(-1)
+    dofs = (free_vertices(fm)[:, None] * 3 + np.arange(3)).reshape(-1)
+    k = free_dofs(fm)
     for x in deformed_states:
         exact = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 1.0))
-        ad = np.asarray(jfuncs["hessian"](fm, jnp.asarray(x))).reshape(3 * nv, 3 * nv)[np.ix_(free_dofs, free_dofs)]
-        assert rel_err(exact, ad) <= 1e-8, rel_err(exact, ad)
+        ad = np.asarray(jfuncs["hessian"](fm, jnp.asarray(x))).reshape(3 * nv, 3 * nv)[np.ix_(dofs, dofs)]
+        assert rel_err(exact[np.ix_(k, k)], ad) <= 1e-8, rel_err(exact[np.ix_(k, k)], ad)
+        # The held vertices' rows and columns in the blocks (FlexModel.masked) are the identity's.
+        held = np.setdiff1d(np.arange(len(exact)), k)
+        np.testing.assert_array_equal(exact[held], np.eye(len(exact))[held])
         # The state has compressed edges, so MuJoCo's H (tensile geometric term only) differs from it.
-        mj_h = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))
+        mj_h = dense_from_blocks(*jfuncs["blocks"](fm, jnp.asarray(x), 0.0))[np.ix_(k, k)]
         assert rel_err(mj_h, ad) > 1e-4
 
 
@@ -501,8 +522,12 @@ def test_trajectory_matches_mujoco_both_ends_held(bar, jfuncs):
     assert np.all(np.isfinite(np.asarray(xj)))
 
 
-def test_trajectory_with_moving_gripper_matches_mujoco(model):
-    """Full scene: the arm follows a joint path (200 steps) then holds still (100 steps)."""
+@pytest.mark.parametrize("variant", ["paper", "authors"])
+def test_trajectory_with_moving_gripper_matches_mujoco(model, variant):
+    """Full scene: the arm follows a joint path (200 steps) then holds still (100 steps); on the default scene
+    and on the authors' mesh and attachment."""
+    if variant == "authors":
+        model = scene.load(mesh="authors", attachment="authors")
     h = float(model.flex.timestep)
     ref = mujoco_backend.MujocoBackend(model, timestep=h)
     m = ref.m

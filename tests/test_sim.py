@@ -468,6 +468,94 @@ def test_variants_settle_after_sideways_move(variants):
     assert all(v <= FEATURE_TOL for v in diffs.values()), diffs
 
 
+#: The authors' scene variants (``sim.load(mesh=..., attachment=...)``).
+AUTHORS = {"mesh": {"mesh": "authors"}, "both": {"mesh": "authors", "attachment": "authors"},
+           "attachment": {"mesh": "3x17", "attachment": "authors"}}
+
+
+@pytest.fixture(scope="module")
+def authors():
+    return {name: sim.load(**kw) for name, kw in AUTHORS.items()}
+
+
+def test_authors_mesh_and_attachment(model, authors):
+    """The authors' mesh (REFERENCE.md): 17 levels of 4 corners and a centre node on each end face, 104 tets,
+    compiled by MuJoCo; their attachment: the top centre node and the two +x top corners (nearest the finger
+    anchors) on the hand, the other two corners free."""
+    fm = authors["mesh"].flex
+    x0 = np.asarray(fm.x0)
+    assert x0.shape == (70, 3) and fm.tets.shape == (104, 4) and authors["mesh"].mj_model.nflexelem == 104
+    axis = np.asarray(scene.BAR_AXIS_XY)
+    centre = np.flatnonzero(np.all(np.isclose(x0[:, :2], axis), axis=1))
+    np.testing.assert_array_equal(centre, [68, 69])
+    np.testing.assert_allclose(x0[69, 2] - x0[68, 2], 1.03, atol=1e-9)
+    # Every tet has volume (none flat), all 70 nodes are used, and the bar's volume is its box's.
+    t = np.asarray(fm.tets)
+    vol = np.abs(np.einsum("ij,ij->i", np.cross(x0[t[:, 1]] - x0[t[:, 0]], x0[t[:, 2]] - x0[t[:, 0]]),
+                           x0[t[:, 3]] - x0[t[:, 0]])) / 6
+    assert vol.min() > 1e-6 and len(np.unique(t)) == 70
+    np.testing.assert_allclose(vol.sum(), 0.05 * 0.05 * 1.03, rtol=1e-12)
+    assert fm.pinned_ids == (0, 1, 2, 3, 68) and fm.held_ids == (64, 65, 66, 67, 69) and not fm.masked
+    np.testing.assert_allclose(np.sum(np.asarray(fm.mass)), 0.2, rtol=1e-12)
+    for name in ("both", "attachment"):
+        vm = authors[name]
+        held = np.asarray(vm.flex.x0)[list(vm.flex.held_ids)]
+        assert vm.flex.masked and len(held) == 3
+        np.testing.assert_allclose(np.sort(held[:, 0] - axis[0]), [0.0, 0.025, 0.025], atol=1e-9)
+        np.testing.assert_allclose(np.sort(held[:, 1] - axis[1]), [-0.025, 0.0, 0.025], atol=1e-9)
+        # MuJoCo's scene holds the same three on the hand and lets the other top corners move.
+        moving = np.flatnonzero(mujoco_backend.vertex_dofs(vm)[:, 0] >= 0)
+        fixed = [*vm.flex.pinned_ids, *vm.flex.held_ids]
+        np.testing.assert_array_equal(moving, np.setdiff1d(np.arange(vm.flex.x0.shape[0]), fixed))
+        assert len(moving) == vm.flex.n_per * (vm.params.layers - 1) - 3 + (1 if name == "both" else 0)
+    hashes = {m.scene_hash for m in (model, *authors.values())}
+    assert len(hashes) == 4  # goal sets and agents of one scene are not taken for another's
+    with pytest.raises(ValueError, match="centre node"):
+        sim.load(mesh="4x17", attachment="authors")
+    with pytest.raises(ValueError, match="attachment"):
+        sim.load(attachment="fingers")
+    with pytest.raises(ValueError, match="section_nodes must be 2"):
+        sim.load(section_nodes=3, end_centres=True)
+
+
+@pytest.mark.parametrize("name", AUTHORS)
+def test_authors_variants_match_mujoco(authors, name):
+    """JAX and MuJoCo's C engine on the authors' variants: feature points within 1 mm (as the default's statics
+    test) after a straight drop and moves with a tilt, from home."""
+    vm = authors[name]
+    ref = sim.MujocoBackend(vm, settle_tol=MJ_SETTLE_TOL)
+    move = jax.jit(lambda s, p, q: sim.move_tcp(vm, s, p, q))
+    s, r = sim.init(vm), ref.init()
+    home = np.asarray(s.tcp_pos)
+    diffs = []
+    for dp, tilt in (([0, 0, -0.03], (0, 0)), ([0.03, 0.04, -0.01], (0.2, 0)), ([0.02, -0.02, -0.04], (0.1, -0.3))):
+        s = move(s, jnp.asarray(home + dp), jnp.asarray(down_quat(*tilt)))
+        r = ref.move_tcp(r, home + np.asarray(dp), down_quat(*tilt))
+        assert not bool(s.rejected) and float(s.residual) < 1e-6
+        assert not r.rejected and r.settled and r.warnings == 0, r.steps
+        diffs.append(float(np.max(np.linalg.norm(ref.features(r) - np.asarray(sim.features(vm, s)), axis=-1))))
+    assert max(diffs) <= FEATURE_TOL, diffs
+
+
+def test_authors_attachment_bows_toward_minus_x(model, authors):
+    """REFERENCE.md: held by the top centre node and the two +x corners, the bar bows toward -x under a straight
+    3 cm drop of the TCP (their PyBullet bar by 4.8 cm); held by its whole top layer it stays straight."""
+    bows = {}
+    for name, vm in (("paper", model), *authors.items()):
+        s = sim.init(vm)
+        home, quat = np.asarray(s.tcp_pos), np.asarray(s.tcp_quat)
+        for drop in (0.01, 0.02, 0.03):
+            s = sim.move_tcp(vm, s, home - np.array([0.0, 0.0, drop]), quat)
+            assert not bool(s.rejected)
+        rest = np.asarray(sim.features(vm, sim.init(vm)))
+        bows[name] = np.asarray(sim.features(vm, s))[:, :2] - rest[:, :2]
+    for name in ("both", "attachment"):
+        assert bows[name][:, 0].min() < -0.01, (name, bows[name])  # centimetres toward -x
+        assert np.all(np.abs(bows[name][:, 1]) < np.abs(bows[name][:, 0]).max()), (name, bows[name])
+    for name in ("paper", "mesh"):
+        assert np.abs(bows[name]).max() < 0.002, (name, bows[name])
+
+
 def test_scene_hash_ignores_cameras_only():
     """Goal sets and checkpoints carry the scene hash: moving a camera keeps it, a physics change does not."""
     xml = scene.scene_xml(scene.SceneParams().resolved())

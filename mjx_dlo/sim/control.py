@@ -168,7 +168,7 @@ def start(model: SceneModel, state: SimState, path: _Path) -> _Loop:
     the clamp to ``model.opt.carry`` at the top (a predictor for the first equilibrium; the held layer is set to
     the gripper's pose by the Newton iteration itself)."""
     fm = model.flex
-    weight = jnp.repeat(jnp.linspace(0.0, model.opt.carry, fm.n_layers), fm.n_per)[:, None]
+    weight = jnp.linspace(0.0, model.opt.carry, fm.n_layers)[fm.vertex_layer][:, None]
     a, b = _pose_at(model, path, 0), _pose_at(model, path, 1)
     moved = b[0] + (state.x - a[0]) @ (b[1] @ a[1].T).T
     x_start = state.x + weight * (moved - state.x)

@@ -5,10 +5,13 @@ compiled (per-tetrahedron stiffness ``m.flex_stiffness``, rest geometry, masses,
 material constant is rebuilt in Python. All functions are pure, float64, and ``jit`` / ``vmap`` / ``grad``-able.
 
 Vertex layout (set by :mod:`mjx_dlo.sim.scene`): vertices are ordered layer by layer along the bar's axis,
-``n_per`` vertices per layer. Layer 0 is pinned (the clamp), the last layer is held by the gripper
-(kinematic), the layers in between are free. Tetrahedra join only adjacent layers, so the Hessian restricted
-to the free vertices is block-tridiagonal with ``n_free_layers`` blocks of size ``3 n_per``; the linear
-solves below use a block-tridiagonal Cholesky factorisation instead of a dense one.
+``n_per`` vertices per layer, then any vertices outside the layers (the centre nodes of the authors' end
+faces), which are pinned or held. Layer 0 is pinned (the clamp) and the gripper holds the vertices
+``held_ids``: the whole top layer, or part of it (then the top layer is a block of its own, its held vertices'
+rows of H the identity and their forces zero: :attr:`FlexModel.masked`). Tetrahedra join only adjacent
+layers, so the Hessian restricted to the free layers is block-tridiagonal with ``n_free_layers`` blocks of
+size ``3 n_per``; the linear solves below use a block-tridiagonal Cholesky factorisation instead of a dense
+one.
 
 Equations (MuJoCo 4.0.1, measured against ``d.qfrc_spring`` / ``d.qfrc_damper`` / ``mj_step``):
 for each tetrahedron with edges e = (0,1),(1,2),(2,0),(2,3),(0,3),(1,3), g_e = x_e0 - x_e1,
@@ -71,6 +74,7 @@ class FlexModel:
         every two layers (checked by :func:`pair_topology`); tets are sorted by layer pair.
       tet_edges: static (tets_per_pair tuples of 6) the pair edge of each of a pattern tet's 6 edges.
       n_layers, n_per: static layer count and vertices per layer.
+      pinned_ids, held_ids: static vertex indices of the clamped vertices and of those the gripper holds.
     """
 
     x0: jax.Array
@@ -88,6 +92,8 @@ class FlexModel:
     tet_edges: tuple = struct.field(pytree_node=False)
     n_layers: int = struct.field(pytree_node=False)
     n_per: int = struct.field(pytree_node=False)
+    pinned_ids: tuple = struct.field(pytree_node=False)
+    held_ids: tuple = struct.field(pytree_node=False)
 
     @property
     def tetwise(self) -> bool:
@@ -97,8 +103,17 @@ class FlexModel:
         return not self.pair_edges
 
     @property
+    def masked(self) -> bool:
+        """Whether the gripper holds only part of the top layer (the authors' attachment): the top layer is then
+        the last block, with its held vertices' dofs fixed (:attr:`free_dofs`)."""
+        top = range((self.n_layers - 1) * self.n_per, self.n_layers * self.n_per)
+        return not set(top) <= set(self.held_ids)
+
+    @property
     def n_free_layers(self) -> int:
-        return self.n_layers - 2
+        """Layers in the Hessian's blocks: those between the clamp and the top layer, and the top layer if
+        :attr:`masked`."""
+        return self.n_layers - 1 if self.masked else self.n_layers - 2
 
     @property
     def block(self) -> int:
@@ -107,32 +122,78 @@ class FlexModel:
 
     @property
     def free(self) -> slice:
-        """Slice of the free vertices in the layer-major vertex order."""
-        return slice(self.n_per, (self.n_layers - 1) * self.n_per)
+        """Slice of the blocks' vertices in the layer-major vertex order (all free unless :attr:`masked`)."""
+        return slice(self.n_per, (1 + self.n_free_layers) * self.n_per)
 
     @property
-    def held(self) -> slice:
-        """Slice of the gripper-held (top layer) vertices."""
-        return slice((self.n_layers - 1) * self.n_per, self.n_layers * self.n_per)
+    def held(self) -> slice | np.ndarray:
+        """Index of the gripper-held vertices: a slice when they are one run of the vertex order."""
+        return _index(self.held_ids)
+
+    @property
+    def pinned(self) -> slice | np.ndarray:
+        """Index of the clamped vertices: a slice when they are one run of the vertex order."""
+        return _index(self.pinned_ids)
+
+    @property
+    def free_dofs(self) -> np.ndarray:
+        """(n_free_layers, 3 n_per) 1 at the blocks' free dofs, 0 at held vertices (only where :attr:`masked`)."""
+        held = np.isin(np.arange(self.free.start, self.free.stop), self.held_ids)
+        return np.repeat(~held, 3).reshape(self.n_free_layers, self.block).astype(float)
+
+    @property
+    def vertex_layer(self) -> np.ndarray:
+        """(nvert,) the node layer of each vertex (a pinned vertex outside the layers: 0; a held one: the top)."""
+        n = self.x0.shape[0]
+        layer = np.arange(n) // self.n_per
+        extra = np.arange(self.n_layers * self.n_per, n)
+        layer[extra] = np.where(np.isin(extra, self.held_ids), self.n_layers - 1, 0)
+        return layer
+
+
+def _index(ids: tuple) -> slice | np.ndarray:
+    """A static vertex index: a slice for a run of consecutive ``ids`` (a slice, not a gather, in XLA)."""
+    if ids and list(ids) == list(range(ids[0], ids[0] + len(ids))):
+        return slice(ids[0], ids[0] + len(ids))
+    return np.asarray(ids, dtype=np.int32)
+
+
+def on_free(fm: FlexModel, a: jax.Array) -> jax.Array:
+    """The rows of ``a`` (nvert, 3) at the blocks' vertices (:attr:`FlexModel.free`), zero at held ones: (nfree, 3)."""
+    out = a[fm.free]
+    return out * fm.free_dofs.reshape(-1, 3) if fm.masked else out
+
+
+def _mask_blocks(fm: FlexModel, diag: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """H's blocks with the held vertices' rows and columns those of the identity (:attr:`FlexModel.masked`)."""
+    if not fm.masked:
+        return diag, upper
+    m = fm.free_dofs
+    diag = m[:, :, None] * diag * m[:, None, :] + jax.vmap(jnp.diag)(1.0 - m)
+    return diag, m[:-1, :, None] * upper * m[1:, None, :]
 
 
 def layer_fields(
-    tets: np.ndarray, stiffness: np.ndarray, rest_sq: np.ndarray, n_layers: int, n_per: int
+    tets: np.ndarray, stiffness: np.ndarray, rest_sq: np.ndarray, n_layers: int, n_per: int, regular: bool = True,
+    vertex_layer: np.ndarray | None = None,
 ) -> dict:
-    """The layer-pair fields of :class:`FlexModel` (:func:`pair_topology`) for sections of up to
-    :data:`PAIR_MAX_PER` vertices per layer; empty ones (a :attr:`FlexModel.tetwise` mesh) for larger sections,
-    whose tets need only join adjacent layers (:func:`check_layered`)."""
-    if n_per <= PAIR_MAX_PER:
+    """The layer-pair fields of :class:`FlexModel` (:func:`pair_topology`) for a ``regular`` grid (every vertex in
+    a layer, the whole top layer held) of up to :data:`PAIR_MAX_PER` vertices per layer; empty ones (a
+    :attr:`FlexModel.tetwise` mesh) otherwise, whose tets need only join adjacent layers (:func:`check_layered`,
+    ``vertex_layer`` as there)."""
+    if regular and n_per <= PAIR_MAX_PER:
         return pair_topology(tets, stiffness, rest_sq, n_layers, n_per)
-    check_layered(tets, n_per)
+    check_layered(tets, n_per, vertex_layer)
     empty = np.zeros((0,))
     return {"pair_stiffness": empty, "pair_rest_sq": empty, "pair_root": empty, "pair_edges": (), "tet_edges": ()}
 
 
-def check_layered(tets: np.ndarray, n_per: int) -> np.ndarray:
+def check_layered(tets: np.ndarray, n_per: int, vertex_layer: np.ndarray | None = None) -> np.ndarray:
     """The lower layer (ntet,) of each of ``tets`` (ntet, 4); raises ValueError unless every tet joins adjacent
-    node layers only and the tets are sorted by layer pair (what makes the Hessian block-tridiagonal)."""
-    layer = tets // n_per
+    node layers only and the tets are sorted by layer pair (what makes the Hessian block-tridiagonal).
+    ``vertex_layer`` (nvert,): each vertex's layer, for vertices outside the layer-major run (default
+    index // n_per)."""
+    layer = tets // n_per if vertex_layer is None else vertex_layer[tets]
     lo = layer.min(axis=1)
     if np.any(layer.max(axis=1) - lo > 1) or np.any(np.diff(lo) < 0):
         raise ValueError("tetrahedra must join adjacent node layers only, sorted by layer pair")
@@ -405,9 +466,10 @@ def hessian_blocks(
     Returns:
       diag: (n_free_layers, 3 n_per, 3 n_per) diagonal blocks, N/m.
       upper: (n_free_layers - 1, 3 n_per, 3 n_per) blocks H[k, k+1] (H[k+1, k] is their transpose).
+      Where :attr:`FlexModel.masked`, the held vertices' rows and columns are the identity's.
     """
     if fm.tetwise:
-        return _tet_hessian_blocks(fm, x, compressive)
+        return _mask_blocks(fm, *_tet_hessian_blocks(fm, x, compressive))
     st = _static(fm)
     n, nb, n_pairs = fm.n_per, fm.block, fm.n_layers - 1
     g = _pair_edge_vectors(fm, x)
@@ -582,21 +644,21 @@ def block_solve(factor: tuple[jax.Array, jax.Array], rhs: jax.Array) -> jax.Arra
 def step(fm: FlexModel, x: jax.Array, v: jax.Array, held_next: jax.Array) -> tuple[jax.Array, jax.Array]:
     """One step of MuJoCo's ``discrete`` integrator.
 
-    The pinned layer stays put; the held layer moves to ``held_next`` during the step (its velocity for
+    The pinned vertices stay put; the held ones move to ``held_next`` during the step (their velocity for
     the step is (held_next - x_held) / h, as a gripper commanded to arrive there would have).
 
     Args:
       x, v: (nvert, 3) positions (m) and velocities (m/s).
-      held_next: (n_per, 3) positions of the gripper-held vertices at the end of the step, m.
+      held_next: (n_held, 3) positions of the gripper-held vertices at the end of the step, m.
     Returns:
       (x, v) after one step of ``fm.timestep`` seconds.
     """
     h, beta = fm.timestep, fm.damping
     free, held = fm.free, fm.held
     v = v.at[held].set((held_next - x[held]) / h)
-    v = v.at[: fm.n_per].set(0.0)
+    v = v.at[fm.pinned].set(0.0)
     force = elastic_force(fm, x) + damping_force(fm, x, v) + gravity_force(fm)
-    rhs = (force - h * hessian_matvec(fm, x, v))[free]
+    rhs = on_free(fm, force - h * hessian_matvec(fm, x, v))
     diag, upper = hessian_blocks(fm, x)
     c = h * h + h * beta
     m_free = jnp.repeat(fm.mass[free], 3).reshape(fm.n_free_layers, fm.block)

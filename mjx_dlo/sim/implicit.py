@@ -32,16 +32,16 @@ from mjx_dlo.sim.types import SimState
 
 
 def _residual(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
-    """Net force on the free vertices (n_free_layers, 3 n_per), N, with the clamped layer at rest and the held
-    layer at ``held``."""
-    y = x.at[: fm.n_per].set(fm.x0[: fm.n_per]).at[fm.held].set(held)
-    f = (flex.elastic_force(fm, y) + flex.gravity_force(fm))[fm.free]
+    """Net force on the free vertices (n_free_layers, 3 n_per), N, with the clamped vertices at rest and the held
+    ones at ``held``."""
+    y = x.at[fm.pinned].set(fm.x0[fm.pinned]).at[fm.held].set(held)
+    f = flex.on_free(fm, flex.elastic_force(fm, y) + flex.gravity_force(fm))
     return f.reshape(fm.n_free_layers, fm.block)
 
 
 @jax.custom_jvp
 def at_equilibrium(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
-    """``x`` (nvert, 3) m, an equilibrium of the bar with its held layer at ``held`` (n_per, 3) m, returned as it
+    """``x`` (nvert, 3) m, an equilibrium of the bar with its held vertices at ``held`` (n_held, 3) m, returned as it
     is; its derivatives with respect to ``fm``'s arrays and ``held`` are those of the equilibrium (implicit
     function theorem), and none flow into ``x`` (pass it through ``jax.lax.stop_gradient``)."""
     return x
@@ -54,7 +54,8 @@ def _at_equilibrium_jvp(primals, tangents):
     _, dr = jax.jvp(lambda f, h: _residual(f, x, h), (fm, held), (dfm, dheld))
     factor = statics.newton_factor(fm, x, jnp.zeros((), x.dtype))
     dfree = flex.block_solve(factor, dr).reshape(-1, 3)
-    return x, jnp.concatenate([dfm.x0[: fm.n_per], dfree, dheld])
+    dx = jnp.zeros_like(x).at[fm.pinned].set(dfm.x0[fm.pinned]).at[fm.free].set(dfree)
+    return x, dx.at[fm.held].set(dheld)
 
 
 def smallest_eigenvalue(fm: flex.FlexModel, x: jax.Array, iterations: int = 30) -> jax.Array:
@@ -65,11 +66,13 @@ def smallest_eigenvalue(fm: flex.FlexModel, x: jax.Array, iterations: int = 30) 
     factor = statics.newton_factor(fm, x, jnp.zeros((), x.dtype))
     u = jax.random.normal(jax.random.PRNGKey(0), (fm.n_free_layers, fm.block), x.dtype)
 
+    mask = fm.free_dofs if fm.masked else 1.0  # held dofs (unit rows of the factor) are not the bar's
+
     def body(_, u):
-        v = flex.block_solve(factor, u)
+        v = flex.block_solve(factor, u) * mask
         return v / jnp.linalg.norm(v)
 
-    u = jax.lax.fori_loop(0, iterations, body, u / jnp.linalg.norm(u))
+    u = jax.lax.fori_loop(0, iterations, body, u * mask / jnp.linalg.norm(u * mask))
     return 1.0 / jnp.sum(u * flex.block_solve(factor, u))
 
 

@@ -1,13 +1,14 @@
 """Load and compile the MultiAC6 scene with MuJoCo (through ``MjSpec``), and extract what JAX needs.
 
 ``assets/scene.xml`` (Panda + flex bar + floor, lights, cameras) is the single source of truth. Variants of
-the bar (length, material, damping, mass, mesh resolution) rewrite the ``<flexcomp>`` of ``assets/dlo.xml``
+the bar (length, material, damping, mass, mesh, attachment) rewrite the ``<flexcomp>`` of ``assets/dlo.xml``
 before compiling; nothing about the material is recomputed in Python: the stiffness, rest geometry and
 masses are read back from the compiled ``MjModel``.
 
 Two models are compiled: the scene as written (every free bar vertex a body of its own), from which the
-JAX arrays are extracted, and the scene with the bar's top layer re-assigned to the ``hand`` body (the
-gripper holds it rigidly), which is ``SceneModel.mj_model`` and what MuJoCo's C engine steps.
+JAX arrays are extracted, and the scene with the bar's held vertices (its top layer, or the authors' three top
+nodes) re-assigned to the ``hand`` body (the gripper holds them rigidly), which is ``SceneModel.mj_model`` and
+what MuJoCo's C engine steps.
 """
 
 from __future__ import annotations
@@ -46,8 +47,19 @@ PAPER_SPACING = 0.064375
 #: ``paper``: one linear tetrahedron across, 6.4 cm layers (the paper's resolution, the default); ``fine``: three
 #: tetrahedra across and 1.6 cm layers, elements near cubes; ``converged``: eleven across and 5.4 mm layers, the
 #: bar that bends and buckles as beam theory says (within 5 % and 1 %; ``python -m mjx_dlo.sim.beam`` measures
-#: each against beam theory), worked tet by tet (:attr:`mjx_dlo.sim.flex.FlexModel.tetwise`).
-MESHES = {"paper": (2, 1), "fine": (4, 4), "converged": (12, 12)}
+#: each against beam theory), worked tet by tet (:attr:`mjx_dlo.sim.flex.FlexModel.tetwise`); ``authors``: the
+#: paper's grid with a centre node on each end face, as the authors' ``frite.vtk`` (:func:`authors_mesh`).
+MESHES = {"paper": (2, 1), "fine": (4, 4), "converged": (12, 12), "authors": (2, 1)}
+
+#: How the gripper holds the bar (``load(attachment=...)``): ``top``: its whole top layer (and the top centre
+#: node of the authors' mesh); ``authors``: as the authors' PyBullet scene, the top centre node and the two top
+#: corners nearest the finger anchors (:data:`FINGER_ANCHORS`), the other two corners free.
+ATTACHMENTS = ("top", "authors")
+
+#: The authors' finger anchors (REFERENCE.md: [0.025, -/+0.01, -0.02] in the finger links' frames, whose axes
+#: are the hand's), x and y in the TCP frame, m: the two top corners nearest them are held; they are the +x
+#: ones of the bar at home. The anchor offsets only choose the nodes: PyBullet attaches a node where it stands.
+FINGER_ANCHORS = ((0.025, -0.01), (0.025, 0.01))
 
 
 def mesh_overrides(mesh: str, length: float = 1.03) -> dict[str, int]:
@@ -58,13 +70,14 @@ def mesh_overrides(mesh: str, length: float = 1.03) -> dict[str, int]:
     key = str(mesh).strip().lower()
     if key in MESHES:
         n, refine = MESHES[key]
-        return {"section_nodes": n, "layers": max(3, round(length * refine / PAPER_SPACING) + 1)}
+        return {"section_nodes": n, "layers": max(3, round(length * refine / PAPER_SPACING) + 1),
+                "end_centres": key == "authors"}
     try:
         n, layers = (int(v) for v in key.split("x"))
     except ValueError:
         raise ValueError(f"unknown mesh {mesh!r}: a name of {tuple(MESHES)} or NxL (e.g. 3x33: 3 nodes along each "
                          "side of the section, 33 layers)") from None
-    return {"section_nodes": n, "layers": layers}
+    return {"section_nodes": n, "layers": layers, "end_centres": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +92,8 @@ class SceneParams:
       layers: node layers along the axis; None keeps the paper's spacing (17 layers for 1.03 m).
       section_nodes: nodes along each side of the section (2: one element across, the paper's mesh).
       timestep: MuJoCo timestep for the ``discrete`` integrator, s.
+      end_centres: the authors' mesh (:func:`authors_mesh`): a centre node on each end face (section_nodes 2).
+      attachment: how the gripper holds the bar, one of :data:`ATTACHMENTS`.
     """
 
     length: float = 1.03
@@ -90,6 +105,8 @@ class SceneParams:
     layers: int | None = None
     section_nodes: int = 2
     timestep: float = 0.005
+    end_centres: bool = False
+    attachment: str = "top"
 
     def resolved(self) -> SceneParams:
         """Fill in the derived defaults (mass, layers) and validate."""
@@ -106,10 +123,16 @@ class SceneParams:
             "layers": 3 <= p.layers <= 400,
             "section_nodes": 2 <= p.section_nodes <= 16,
             "timestep": 0.0 < p.timestep <= 0.1,
+            "attachment": p.attachment in ATTACHMENTS,
         }
         bad = [f"{k}={getattr(p, k)!r}" for k, ok in checks.items() if not ok]
         if bad:
-            raise ValueError(f"invalid scene parameters: {', '.join(bad)}")
+            raise ValueError(f"invalid scene parameters: {', '.join(bad)} (attachment: one of {ATTACHMENTS})")
+        if p.end_centres and p.section_nodes != 2:
+            raise ValueError("the authors' mesh (end_centres) has one element across: section_nodes must be 2")
+        if p.attachment == "authors" and not (p.end_centres or p.section_nodes % 2):
+            raise ValueError("attachment='authors' holds the top centre node: use mesh='authors' or an odd "
+                             f"section_nodes (got {p.section_nodes})")
         return p
 
 
@@ -132,16 +155,136 @@ def _dlo_root(p: SceneParams, path: Path) -> ET.Element:
     if fc is None:
         raise ValueError(f"{path} has no <flexcomp>")
     n, nl = p.section_nodes, p.layers
-    fc.set("count", f"{n} {n} {nl}")
-    fc.set("spacing", f"{p.width / (n - 1):.10g} {p.width / (n - 1):.10g} {p.length / (nl - 1):.10g}")
-    fc.set("pos", f"{BAR_AXIS_XY[0]} {BAR_AXIS_XY[1]} {BAR_TOP_Z - p.length / 2:.10g}")
+    if p.end_centres:
+        points, tets = authors_mesh(p)
+        for key in ("count", "spacing", "pos"):
+            fc.attrib.pop(key, None)
+        fc.set("type", "direct")
+        fc.set("point", " ".join(f"{v:.10g}" for v in points.reshape(-1)))
+        fc.set("element", " ".join(str(int(i)) for i in tets.reshape(-1)))
+    else:
+        fc.set("count", f"{n} {n} {nl}")
+        fc.set("spacing", f"{p.width / (n - 1):.10g} {p.width / (n - 1):.10g} {p.length / (nl - 1):.10g}")
+        fc.set("pos", f"{BAR_AXIS_XY[0]} {BAR_AXIS_XY[1]} {BAR_TOP_Z - p.length / 2:.10g}")
     fc.set("mass", f"{p.mass:.10g}")
     el = fc.find("elasticity")
     el.set("young", f"{p.young:.10g}")
     el.set("poisson", f"{p.poisson:.10g}")
     el.set("damping", f"{p.damping:.10g}")
-    fc.find("pin").set("gridrange", f"0 0 0 {n - 1} {n - 1} 0")
+    pin = fc.find("pin")
+    if p.end_centres:
+        pin.attrib.pop("gridrange", None)
+        pin.set("id", " ".join(map(str, pinned_ids(p))))
+    else:
+        pin.set("gridrange", f"0 0 0 {n - 1} {n - 1} 0")
     return root
+
+
+def rest_positions(p: SceneParams) -> np.ndarray:
+    """(nvert, 3) the bar's vertices at rest in the world, m, in the JAX vertex order: layer by layer from the
+    clamp, within a layer by x then y, then the authors' end-face centre nodes (bottom, top)."""
+    n, nl = p.section_nodes, p.layers
+    side = np.linspace(-p.width / 2, p.width / 2, n)
+    z = BAR_TOP_Z - p.length + p.length * np.arange(nl) / (nl - 1)
+    ix, iy = np.meshgrid(side, side, indexing="ij")
+    xy = np.stack([ix.reshape(-1), iy.reshape(-1)], axis=-1) + np.asarray(BAR_AXIS_XY)
+    grid = np.concatenate([np.column_stack([xy, np.full(n * n, zk)]) for zk in z])
+    if not p.end_centres:
+        return grid
+    return np.concatenate([grid, [[*BAR_AXIS_XY, z[0]], [*BAR_AXIS_XY, z[-1]]]])
+
+
+#: The tets between two node layers of the paper's grid (local indices: 0-3 the lower layer's 4 nodes by x then
+#: y, 4-7 the upper layer's), as MuJoCo's flexcomp grid makes them: every face diagonal joins (x-, y+) to (x+, y-)
+#: on the end faces, so consecutive cells conform.
+_CELL_TETS = np.array([[0, 1, 2, 5], [0, 2, 4, 5], [2, 1, 3, 5], [2, 3, 7, 5], [2, 6, 4, 5], [2, 7, 6, 5]])
+#: The triangles of a cell's four side faces, with the grid's diagonals.
+_SIDE_TRIANGLES = np.array([[0, 1, 5], [0, 5, 4], [2, 3, 7], [2, 7, 6], [0, 2, 4], [2, 6, 4], [1, 3, 5], [3, 7, 5]])
+
+
+def authors_mesh(p: SceneParams) -> tuple[np.ndarray, np.ndarray]:
+    """The authors' mesh (REFERENCE.md, ``frite.vtk``): ``p.layers`` levels of the section's 4 corners and a
+    centre node on each end face (70 nodes, 104 tetrahedra for 17 levels). Their file is not shipped; this is
+    built from its description: the inner cells are split as MuJoCo's grid splits them (6 tets), and each end
+    cell is the star of its face centre over the cell's other 5 faces (10 tets), which conforms with its
+    neighbour. Their file's section is turned 45 degrees, which their scene turns back: the section is
+    axis-aligned, as here.
+
+    Returns: points (nvert, 3) world m in the JAX vertex order (:func:`rest_positions`), and tets (ntet, 4) int,
+    oriented as MuJoCo's grid orients its tets, sorted by layer pair.
+    """
+    points = rest_positions(p)
+    nl, centre = p.layers, (p.layers * 4, p.layers * 4 + 1)
+    cells = []
+    for k in range(nl - 1):
+        local = np.arange(4 * k, 4 * k + 8)
+        if k in (0, nl - 2):
+            face = np.array([[4, 5, 6], [5, 7, 6]]) if k == 0 else np.array([[0, 1, 2], [2, 1, 3]])
+            tris = local[np.concatenate([face, _SIDE_TRIANGLES])]
+            cells.append(np.column_stack([np.full(len(tris), centre[0] if k == 0 else centre[1]), tris]))
+        else:
+            cells.append(local[_CELL_TETS])
+    tets = np.concatenate(cells)
+    edges = points[tets[:, 1:]] - points[tets[:, :1]]
+    flip = np.linalg.det(edges) > 0  # MuJoCo's grid tets have a negative triple product (x1-x0, x2-x0, x3-x0)
+    tets[flip] = tets[flip][:, [0, 2, 1, 3]]
+    return points, tets
+
+
+def pinned_ids(p: SceneParams) -> tuple[int, ...]:
+    """JAX indices of the clamped vertices: the bottom layer (and the authors' bottom centre node)."""
+    extra = (p.layers * 4,) if p.end_centres else ()
+    return tuple(range(p.section_nodes**2)) + extra
+
+
+def held_ids(p: SceneParams, tcp_rot: np.ndarray | None = None) -> tuple[int, ...]:
+    """JAX indices of the gripper-held vertices for ``p.attachment`` (:data:`ATTACHMENTS`), sorted; ``tcp_rot``
+    (3, 3): the TCP's orientation at home (default pointing down, its x axis along the world's)."""
+    n_per = p.section_nodes**2
+    top = list(range((p.layers - 1) * n_per, p.layers * n_per))
+    if p.end_centres:
+        top.append(p.layers * n_per + 1)
+    if p.attachment == "top":
+        return tuple(top)
+    rot = np.diag([1.0, -1.0, -1.0]) if tcp_rot is None else np.asarray(tcp_rot)
+    x = rest_positions(p)
+    local = (x[top, :2] - np.asarray(BAR_AXIS_XY)) @ rot[:2, :2]  # top nodes in the TCP frame's x, y
+    corner = np.all(np.isclose(np.abs(local), p.width / 2), axis=1)
+    centre = np.all(np.isclose(local, 0.0, atol=1e-9), axis=1)
+    chosen = {top[int(np.flatnonzero(centre)[0])]}
+    for anchor in FINGER_ANCHORS:
+        d = np.where(corner, np.linalg.norm(local - np.asarray(anchor), axis=1), np.inf)
+        chosen.add(top[int(np.argmin(d))])
+    return tuple(sorted(chosen))
+
+
+def _add_pins(fc: ET.Element, p: SceneParams, ids) -> None:
+    """``<pin>`` children of the ``<flexcomp>`` ``fc`` for the JAX vertices ``ids``: whole node layers as one grid
+    range each, single grid nodes as their own, the authors' mesh (its points in the JAX order) by id."""
+    ids = sorted(int(i) for i in ids)
+    if p.end_centres:
+        ET.SubElement(fc, "pin").set("id", " ".join(map(str, ids)))
+        return
+    n, n_per = p.section_nodes, p.section_nodes**2
+    layers = [k for k in range(p.layers) if set(range(k * n_per, (k + 1) * n_per)) <= set(ids)]
+    for first, last in _runs(layers):
+        ET.SubElement(fc, "pin").set("gridrange", f"0 0 {first} {n - 1} {n - 1} {last}")
+    for v in ids:
+        k, slot = divmod(v, n_per)
+        if k not in layers:
+            i, j = divmod(slot, n)
+            ET.SubElement(fc, "pin").set("gridrange", f"{i} {j} {k} {i} {j} {k}")
+
+
+def _runs(values: list[int]) -> list[tuple[int, int]]:
+    """The runs of consecutive integers in the sorted ``values``: [(first, last), ...]."""
+    out: list[tuple[int, int]] = []
+    for v in values:
+        if out and v == out[-1][1] + 1:
+            out[-1] = (out[-1][0], v)
+        else:
+            out.append((v, v))
+    return out
 
 
 def scene_xml(p: SceneParams, scene_path: Path | None = None) -> str:
@@ -253,7 +396,7 @@ class SceneModel:
       flex: the bar (:class:`mjx_dlo.sim.flex.FlexModel`).
       arm: the Panda's kinematic chain (:class:`mjx_dlo.sim.robot.Arm`).
       features: how feature points are computed (:class:`Features`).
-      held_local: (n_per, 3) gripper-held vertices in the TCP frame, m.
+      held_local: (n_held, 3) gripper-held vertices in the TCP frame, m.
       home_q: (7,) the home joint configuration, rad.
       params: the resolved :class:`SceneParams` (static).
       mj_model: the compiled scene with the bar's top layer on the hand (MuJoCo's C engine; held in the static
@@ -281,13 +424,19 @@ class SceneModel:
 
 
 def _layer_order(x0: np.ndarray, p: SceneParams) -> np.ndarray:
-    """Permutation putting vertices layer by layer (bottom to top), then by x, then y."""
+    """Permutation putting MuJoCo's vertices x0 (nvert, 3) in the JAX order of :func:`rest_positions` (layer by
+    layer from the clamp, then by x, then y; the authors' end-face centres last); raises ValueError unless they
+    stand there."""
     dz = p.length / (p.layers - 1)
     layer = np.round((x0[:, 2] - x0[:, 2].min()) / dz).astype(int)
-    order = np.lexsort((np.round(x0[:, 1], 6), np.round(x0[:, 0], 6), layer))
-    counts = np.bincount(layer)
-    if len(counts) != p.layers or np.any(counts != p.section_nodes**2):
-        raise ValueError(f"unexpected flex grid: {counts.tolist()} vertices per layer")
+    centre = np.zeros(len(x0), bool)
+    if p.end_centres:
+        centre = np.all(np.isclose(x0[:, :2], BAR_AXIS_XY, atol=1e-9), axis=1) & np.isin(layer, (0, p.layers - 1))
+    order = np.lexsort((np.round(x0[:, 1], 6), np.round(x0[:, 0], 6), layer, centre))
+    counts = np.bincount(layer[~centre], minlength=p.layers)
+    expected = rest_positions(p)
+    if len(x0) != len(expected) or not np.allclose(x0[order], expected, atol=1e-9):
+        raise ValueError(f"unexpected flex mesh: {len(x0)} vertices, {counts.tolist()} per layer")
     return order
 
 
@@ -298,7 +447,11 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
     inv[order] = np.arange(len(order))
     x0 = d.flexvert_xpos[order].copy()
     tets = inv[m.flex_elem.reshape(-1, 4)]
-    by_pair = np.argsort((tets // p.section_nodes**2).min(axis=1), kind="stable")
+    n_per = p.section_nodes**2
+    pinned, held = pinned_ids(p), held_ids(p)
+    vertex_layer = np.arange(len(order)) // n_per
+    vertex_layer[p.layers * n_per:] = [0, p.layers - 1][: len(order) - p.layers * n_per]
+    by_pair = np.argsort(vertex_layer[tets].min(axis=1), kind="stable")
     tets = tets[by_pair]
     iu = np.triu_indices(6)
     packed = m.flex_stiffness.reshape(-1, 24)[by_pair, :21]
@@ -309,10 +462,10 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
     body = m.flex_vertbodyid[order]
     # pinned vertices sit on the world body: MuJoCo's flexcomp spreads the mass evenly over the vertices
     mass = np.where(body == 0, p.mass / len(order), m.body_mass[body])
-    n_per = p.section_nodes**2
     f64 = lambda a: jnp.asarray(a, jnp.float64)  # noqa: E731
     rest_sq = np.sum(g * g, axis=-1)
-    pairs = flex.layer_fields(tets, k, rest_sq, p.layers, n_per)
+    regular = not p.end_centres and p.attachment == "top"
+    pairs = flex.layer_fields(tets, k, rest_sq, p.layers, n_per, regular, vertex_layer)
     return flex.FlexModel(
         x0=f64(x0),
         tets=jnp.asarray(tets, jnp.int32),
@@ -329,6 +482,8 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
         tet_edges=pairs["tet_edges"],
         n_layers=p.layers,
         n_per=n_per,
+        pinned_ids=pinned,
+        held_ids=held,
     )
 
 
@@ -356,7 +511,7 @@ def feature_points(sm: SceneModel, x: jax.Array) -> jax.Array:
     between node layers when the height falls between them.
     """
     ft = sm.features
-    layers = x.reshape(sm.flex.n_layers, sm.flex.n_per, 3)
+    layers = x[: sm.flex.n_layers * sm.flex.n_per].reshape(sm.flex.n_layers, sm.flex.n_per, 3)
 
     def on_layer(k):
         lay = layers[k]
@@ -368,13 +523,12 @@ def feature_points(sm: SceneModel, x: jax.Array) -> jax.Array:
     return lo + ft.weight[:, None] * (hi - lo)
 
 
-def _pin_layers(xml: str, p: SceneParams, first: int, last: int) -> str:
-    """The scene MJCF with the bar's node layers ``first`` .. ``last`` pinned too: their vertices then sit on the
-    world body, with no bodies or joints of their own (the vertex masses, stiffness and rest lengths MuJoCo
-    compiles are those of the unpinned bar)."""
+def _pin(xml: str, p: SceneParams, ids) -> str:
+    """The scene MJCF with the bar's vertices ``ids`` (JAX indices) pinned too: they then sit on the world body,
+    with no bodies or joints of their own (the vertex masses, stiffness and rest lengths MuJoCo compiles are
+    those of the unpinned bar)."""
     root = ET.fromstring(xml)
-    n = p.section_nodes - 1
-    ET.SubElement(root.find(".//flexcomp"), "pin").set("gridrange", f"0 0 {first} {n} {n} {last}")
+    _add_pins(root.find(".//flexcomp"), p, ids)
     return ET.tostring(root, encoding="unicode")
 
 
@@ -396,16 +550,37 @@ def _vertex_order(m: mujoco.MjModel, p: SceneParams) -> np.ndarray:
 
 
 def _held_model(xml: str, p: SceneParams) -> tuple[mujoco.MjModel, np.ndarray, mujoco.MjModel]:
-    """MuJoCo's scene with the bar's top layer on the hand (:func:`_attach_to_hand`), the JAX vertex order, and
-    the model it was made from (top layer pinned, the rest of the bar free)."""
-    spec, m_free = _compile(_pin_layers(xml, p, p.layers - 1, p.layers - 1))
+    """MuJoCo's scene with the bar's held vertices on the hand (:func:`_attach_to_hand`), the JAX vertex order,
+    and the model it was made from (held vertices pinned, the rest of the bar free)."""
+    spec, m_free = _compile(_pin(xml, p, held_ids(p)))
     order = _vertex_order(m_free, p)
-    _attach_to_hand(spec, m_free, order, p.section_nodes**2)
+    _attach_to_hand(spec, m_free, order[list(held_ids(p))])
     m_held = spec.compile()
-    # MuJoCo computes the rest geometry with the arm at qpos0 (not home): use the bar's own rest state.
-    m_held.flex_stiffness[:] = m_free.flex_stiffness
-    m_held.flexedge_length0[:] = m_free.flexedge_length0
+    _copy_rest_geometry(m_free, m_held)
     return m_held, order, m_free
+
+
+def _copy_rest_geometry(m_free: mujoco.MjModel, m_held: mujoco.MjModel) -> None:
+    """Give ``m_held`` (the bar on the hand) the stiffness and rest lengths of ``m_free`` (the bar at rest), in
+    place. MuJoCo computes them with the arm at qpos0, not home, where the held vertices are elsewhere; there
+    it also turns round the tets that look inverted, so each tet's stiffness is permuted to its vertex order in
+    ``m_held``, and each edge's rest length found by its two vertices."""
+    old, new = m_free.flex_elem.reshape(-1, 4), m_held.flex_elem.reshape(-1, 4)
+    if np.any(np.sort(old, axis=1) != np.sort(new, axis=1)):
+        raise RuntimeError("MuJoCo's held scene does not hold the bar's tetrahedra")
+    k = m_free.flex_stiffness.reshape(-1, 24).copy()
+    iu = np.triu_indices(6)
+    edge = {frozenset(e): i for i, e in enumerate(flex.TET_EDGES.tolist())}
+    for t in np.flatnonzero(np.any(old != new, axis=1)):
+        local = [int(np.flatnonzero(old[t] == v)[0]) for v in new[t]]  # new local vertex -> old local vertex
+        perm = [edge[frozenset((local[a], local[b]))] for a, b in flex.TET_EDGES]
+        full = np.zeros((6, 6))
+        full[iu] = k[t, :21]
+        full[iu[1], iu[0]] = k[t, :21]
+        k[t, :21] = full[np.ix_(perm, perm)][iu]
+    m_held.flex_stiffness[:] = k.reshape(-1)
+    length = {frozenset(e): v for e, v in zip(m_free.flex_edge.tolist(), m_free.flexedge_length0, strict=True)}
+    m_held.flexedge_length0[:] = [length[frozenset(e)] for e in m_held.flex_edge.tolist()]
 
 
 def _checked_held_model(xml: str, p: SceneParams, arm: robot.Arm) -> mujoco.MjModel:
@@ -418,8 +593,8 @@ def _checked_held_model(xml: str, p: SceneParams, arm: robot.Arm) -> mujoco.MjMo
     return m_held
 
 
-def _attach_to_hand(spec: mujoco.MjSpec, m: mujoco.MjModel, order: np.ndarray, n_per: int) -> None:
-    """Re-assign the bar's top-layer vertices (pinned, :func:`_pin_layers`) to the ``hand`` body (rigid
+def _attach_to_hand(spec: mujoco.MjSpec, m: mujoco.MjModel, vertices: np.ndarray) -> None:
+    """Re-assign the bar's held ``vertices`` (MuJoCo indices, pinned: :func:`_pin`) to the ``hand`` body (rigid
     grasp), in place.
 
     The vertices are placed in the hand frame where they are with the arm at home.
@@ -434,7 +609,7 @@ def _attach_to_hand(spec: mujoco.MjSpec, m: mujoco.MjModel, order: np.ndarray, n
     fl = spec.flexes[0]
     verts = np.asarray(fl.vert, dtype=float).reshape(-1, 3)
     bodies = list(fl.vertbody)
-    for v in order[-n_per:]:
+    for v in vertices:
         bodies[v] = "hand"
         verts[v] = rot.T @ (d.flexvert_xpos[v] - pos)
     fl.vertbody = bodies
@@ -453,8 +628,9 @@ def load(
 
     Args:
       params: a :class:`SceneParams`; keyword overrides (``length=1.2, young=0.59e6, ...``) replace fields.
-      mesh: the bar's mesh by name (:data:`MESHES`: ``paper``, ``fine``) or ``NxL``; None keeps ``params``'
-        ``section_nodes`` and ``layers``.
+      mesh: the bar's mesh by name (:data:`MESHES`: ``paper``, ``fine``, ``converged``, ``authors``) or ``NxL``; None
+        keeps ``params``' ``section_nodes``, ``layers`` and ``end_centres``. ``attachment="authors"`` (a keyword
+        override) holds the bar as the authors' scene does (:data:`ATTACHMENTS`).
       scene_path: another scene MJCF (must include a ``dlo.xml`` with a ``<flexcomp>`` and the Panda).
       opt: the control step's options (default :class:`mjx_dlo.sim.options.Options`).
     Raises:
@@ -471,6 +647,8 @@ def load(
     p = dataclasses.replace(base, **overrides).resolved()
     xml = scene_xml(p, Path(scene_path) if scene_path is not None else None)
     scene_hash = physics_hash(xml)
+    if p.attachment != "top":  # the same MJCF, other vertices on the hand
+        scene_hash = hashlib.sha256(f"{scene_hash} attachment={p.attachment}".encode()).hexdigest()
     if p.section_nodes**2 <= flex.PAIR_MAX_PER:
         m_held, order, m_free = _held_model(xml, p)
         fm = _flex_model(m_free, order, p)
@@ -480,11 +658,11 @@ def load(
         # A bar meshed this finely is read off a compile with every vertex pinned: MuJoCo's stiffness and rest
         # geometry without a free bar's 3 dofs per vertex, for which MuJoCo's compile and data take minutes and
         # gigabytes. The scene with the bar free is compiled when first asked for (SceneModel.mj_model).
-        _, m_bar = _compile(_pin_layers(xml, p, 0, p.layers - 1))
+        _, m_bar = _compile(_pin(xml, p, range(len(rest_positions(p)))))
         order = _vertex_order(m_bar, p)
         fm = _flex_model(m_bar, order, p)
         # The bar's free vertices (3 slide joints each) come before the arm in the scene with the bar free.
-        shift = 3 * fm.n_per * fm.n_free_layers
+        shift = 3 * (fm.x0.shape[0] - len(fm.pinned_ids) - len(fm.held_ids))
         arm = robot.arm_from_model(m_bar)
         arm = arm.replace(qpos_adr=tuple(a + shift for a in arm.qpos_adr),
                           dof_adr=tuple(a + shift for a in arm.dof_adr))
@@ -492,6 +670,8 @@ def load(
 
     home = np.asarray(robot.HOME_Q)
     tcp_pos, tcp_rot = robot.tcp_pose(arm, jnp.asarray(home))
+    if held_ids(p, np.asarray(tcp_rot)) != fm.held_ids:
+        raise RuntimeError("the TCP's orientation at home is not the one the held vertices were chosen for")
     held_world = np.asarray(fm.x0)[fm.held]
     held_local = (held_world - np.asarray(tcp_pos)) @ np.asarray(tcp_rot)
     return SceneModel(
@@ -520,7 +700,7 @@ def rigid_arm_model(scene_path: str | Path | None = None) -> mujoco.MjModel:
 
 
 def held_positions(sm: SceneModel, tcp_pos: jax.Array, tcp_rot: jax.Array) -> jax.Array:
-    """World positions (n_per, 3) of the gripper-held vertices for a TCP at tcp_pos (3,), tcp_rot (3, 3)."""
+    """World positions (n_held, 3) of the gripper-held vertices for a TCP at tcp_pos (3,), tcp_rot (3, 3)."""
     return tcp_pos + sm.held_local @ tcp_rot.T
 
 

@@ -42,7 +42,7 @@ def newton_step(
     buckling mode.
 
     Args:
-      x: (nvert, 3) positions, m.  held: (n_per, 3) held-layer positions, m.  shift: () N/m.
+      x: (nvert, 3) positions, m.  held: (n_held, 3) gripper-held vertex positions, m.  shift: () N/m.
       chord: extra steps with the same factorisation (static).
     Returns:
       (x, step, force, failed): new positions (nvert, 3); the largest vertex displacement of the last step
@@ -82,7 +82,7 @@ def newton_move(
     descent direction, or no energy decrease)."""
     free, nf, nb = fm.free, fm.n_free_layers, fm.block
     g, t = flex.edge_tensions(fm, x)
-    f = flex.net_force(fm, g, t)[free]
+    f = flex.on_free(fm, flex.net_force(fm, g, t))
     dx = flex.block_solve(factor, f.reshape(nf, nb)).reshape(-1, 3)
     dx = dx * jnp.minimum(1.0, MAX_STEP / (jnp.max(jnp.abs(dx)) + 1e-300))
     slope = jnp.sum(f * dx)  # -dE/dalpha at alpha = 0, > 0 for a descent direction
@@ -159,7 +159,7 @@ class SolveInfo:
 
 def residual_force(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
     """Largest net (elastic + gravity) force on a free vertex, N: zero at static equilibrium."""
-    return jnp.max(jnp.abs((flex.elastic_force(fm, x) + flex.gravity_force(fm))[fm.free]))
+    return jnp.max(jnp.abs(flex.on_free(fm, flex.elastic_force(fm, x) + flex.gravity_force(fm))))
 
 
 def solve_static(
@@ -176,13 +176,13 @@ def solve_static(
     bar buckles).
 
     Args:
-      x: (nvert, 3) starting positions, m.  held: (n_per, 3) gripper-held vertex positions, m.
+      x: (nvert, 3) starting positions, m.  held: (n_held, 3) gripper-held vertex positions, m.
       xtol: stop when the largest vertex displacement of a Newton step is below this, m.
       max_iter: iteration budget (the loop is a ``while_loop``; under ``vmap`` it runs until all converge).
     Returns:
       (x, info): the equilibrium positions (nvert, 3) and a :class:`SolveInfo`.
     """
-    x = x.at[: fm.n_per].set(fm.x0[: fm.n_per])
+    x = x.at[fm.pinned].set(fm.x0[fm.pinned])
 
     def body(carry):
         x, it, _, shift, failed_before = carry
