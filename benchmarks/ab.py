@@ -13,6 +13,7 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab --batch 1024 --timesteps 2.0 --rounds 9
     python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
     python -m benchmarks.ab --mesh 3x33 --batch 64 --timesteps 0.5 --rounds 3   # another mesh of the bar
+    python -m benchmarks.ab --mesh authors --attachment authors     # the authors' mesh and grasp
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
 the other within each round, and gets its own ratio.
@@ -59,7 +60,8 @@ def steal_share(before: np.ndarray, after: np.ndarray) -> float:
 
 
 def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: list[float], rounds: int,
-                mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",), mesh: str = "2x17") -> dict:
+                mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",), mesh: str = "2x17",
+                attachment: str = "top") -> dict:
     """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
     JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices, once per named
     option set in ``settle``) for ``rounds`` rounds of ``steps`` control steps each, every engine continuing its
@@ -68,7 +70,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     Returns a dict: per round, the control steps/s of every engine, the ratio of each JAX option set (over the
     fastest MuJoCo C timestep of that round), its mean Newton iterations and the steal share; and per option
     set the median, smallest and largest ratio. ``mesh``: the bar's mesh, ``NxL`` (N nodes along each side of
-    the section, L layers; :func:`benchmarks.common.mesh_params`), the same for both engines. The process must
+    the section, L layers; :func:`benchmarks.common.mesh_params`) or a mesh name, and ``attachment`` how the gripper
+    holds it (``mjx_dlo.sim.scene.ATTACHMENTS``), the same for both engines. The process must
     have been started with ``devices`` host devices (``XLA_FLAGS``, see :func:`main`)."""
     import jax
     import jax.numpy as jnp
@@ -79,7 +82,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     if len(jax.devices()) < devices:
         raise SystemExit(f"{devices} host devices asked for, JAX has {len(jax.devices())}: set XLA_FLAGS="
                          f"{host_devices_flag(devices)} before JAX starts")
-    model = sim.load(**mesh_params(mesh))
+    model = sim.load(**mesh_params(mesh), attachment=attachment)
     dmesh, put = env_mesh(devices)
     walk = commands(batch, rounds * steps + 1)
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
@@ -127,8 +130,9 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
         ratios = np.array([row[f"jax {name}"]["ratio"] for row in out])
         summary[name] = {"ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
                          "ratio_max": float(ratios.max())}
-    return {"mesh": mesh, "batch": batch, "devices": devices, "chunk": chunk, "steps_per_round": steps,
-            "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s, "rounds": out,
+    return {"mesh": mesh, "attachment": attachment, "batch": batch, "devices": devices, "chunk": chunk,
+            "steps_per_round": steps, "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s,
+            "rounds": out,
             "settle": {name: settles()[name].changes() for name in settle}, "ratios": summary}
 
 
@@ -148,7 +152,7 @@ def table(res: dict) -> str:
     lines.append("")
     for n, r in res["ratios"].items():
         lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C on the {res['mesh']} "
-                     f"mesh, per round: median "
+                     f"mesh ({res['attachment']} attachment), per round: median "
                      f"{r['ratio_median']:.1f}x (range {r['ratio_min']:.1f}-{r['ratio_max']:.1f}x over "
                      f"{len(res['rounds'])} rounds)")
     return "\n".join(lines)
@@ -168,7 +172,9 @@ def main() -> None:
                     help="named option sets of the JAX engine (benchmarks.common.settles), each with its ratio")
     ap.add_argument("--mesh", default="2x17", type=check_mesh,
                     help="the bar's mesh for both engines, NxL: N nodes along each side of the section, L layers "
-                         "(default 2x17, the paper's)")
+                         "(default 2x17, the paper's), or a mesh name (paper, fine, authors, ...)")
+    ap.add_argument("--attachment", default="top",
+                    help="how the gripper holds the bar: top (default) or authors (mjx_dlo.sim.scene.ATTACHMENTS)")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
     if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1:
@@ -178,7 +184,7 @@ def main() -> None:
     if args.devices > 1:  # before JAX starts: one host device per thread
         os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
-                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle), args.mesh)
+                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle), args.mesh, args.attachment)
     print(table(res))
     if args.json:
         with open(args.json, "w") as f:

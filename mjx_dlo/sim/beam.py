@@ -142,6 +142,27 @@ def settled_features(model: SceneModel, poses=POSES, increments: int = 1) -> np.
     return np.stack(out)
 
 
+#: The TCP drops of :func:`straight_drop`, m (REFERENCE.md's measurements of the authors' PyBullet bar).
+DROPS = (0.0, 0.01, 0.02, 0.03)
+
+
+def straight_drop(model: SceneModel, drops=DROPS, step: float = 0.005) -> np.ndarray:
+    """(len(drops), 4, 3) feature points, m, of the bar under gravity settled (to 1e-9 m) with the TCP lowered
+    straight down from home, pointing down, by each of ``drops`` (m, multiples of ``step``), in static solves
+    ``step`` m apart, each warm-started from the last (the branch a slow drop follows)."""
+    fm = model.flex
+    tcp, rot = (np.asarray(a) for a in robot.tcp_pose(model.arm, model.home_q))
+    x, out = fm.x0, []
+    n = int(round(max(drops) / step))
+    for k in range(n + 1):
+        x, ok = _settle(fm, x, scene.held_positions(model, jnp.asarray(tcp - np.array([0.0, 0.0, k * step])), rot))
+        if not bool(ok):
+            raise RuntimeError(f"no equilibrium at a {1e3 * k * step:.0f} mm drop")
+        if any(abs(k * step - d) < 1e-9 for d in drops):
+            out.append(np.asarray(scene.feature_points(model, x)))
+    return np.stack(out)
+
+
 def stiffness(model: SceneModel, move: float = 1e-3) -> dict[str, float]:
     """Axial and lateral stiffness (N/m) of the weightless bar: central differences of the gripper's force over
     +-``move`` m of the held top layer (no turn)."""
@@ -243,6 +264,12 @@ def linear_buckling(model: SceneModel, probe: float = 1e-3, limit: float = 0.08,
     return {"drop": drop, "load": -float(_grip(fm, x1)[2]) * drop / probe}
 
 
+def mesh_label(model: SceneModel) -> str:
+    """``NxNxL`` of the model's bar (section nodes, layers), `` + end centres`` for the authors' mesh."""
+    p = model.params
+    return f"{p.section_nodes}x{p.section_nodes}x{p.layers}" + (" + end centres" if p.end_centres else "")
+
+
 def ladder_table(meshes=LADDER, onset: bool = True, features: bool = False, progress=None) -> list[dict]:
     """One row per mesh: stiffness and buckling onset against theory (ratios), the largest distance of its
     :func:`settled_features` from the last mesh's (mm), and the seconds it took. ``progress(row)`` is called
@@ -251,10 +278,9 @@ def ladder_table(meshes=LADDER, onset: bool = True, features: bool = False, prog
     for mesh in meshes:
         t0 = time.perf_counter()
         model = scene.load(mesh=mesh)
-        sec, layers = model.params.section_nodes, model.params.layers
         th = theory(model)
         k = stiffness(model)
-        row = {"mesh": f"{sec}x{sec}x{layers}", "vertices": int(model.flex.x0.shape[0]),
+        row = {"mesh": mesh_label(model), "vertices": int(model.flex.x0.shape[0]),
                "axial / EA/L": k["axial"] / th.axial, "lateral / 12EI/L^3": k["lateral"] / th.lateral}
         if onset:
             b = linear_buckling(model)
@@ -307,6 +333,26 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def drop_table(meshes) -> list[dict]:
+    """One row per mesh and attachment (:data:`mjx_dlo.sim.scene.ATTACHMENTS`; the authors' where the mesh has a top
+    centre node): the feature points' largest displacement along x (signed, mm) from the bar settled at home, at
+    each of :data:`DROPS` (:func:`straight_drop`)."""
+    rows = []
+    for mesh in meshes:
+        for attachment in scene.ATTACHMENTS:
+            try:
+                model = scene.load(mesh=mesh, attachment=attachment)
+            except ValueError:  # the authors' grasp holds the top centre node: this mesh has none
+                continue
+            x = straight_drop(model)[..., 0]
+            dx = x[1:] - x[0]
+            row = {"mesh": mesh_label(model), "attachment": attachment}
+            for d, v in zip(DROPS[1:], dx, strict=True):
+                row[f"x at {1e3 * d:.0f} mm drop, mm"] = 1e3 * float(v[np.argmax(np.abs(v))])
+            rows.append(row)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mjx_dlo.sim.beam", description=__doc__.split("\n\n")[0])
     ap.add_argument("--meshes", nargs="+", default=list(LADDER), metavar="MESH",
@@ -315,6 +361,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--features", action="store_true",
                     help="also the feature points at the poses of beam.POSES against the last mesh's")
     ap.add_argument("--plot", metavar="PNG", help="write the convergence plot (convergence_plot) here")
+    ap.add_argument("--drop", action="store_true",
+                    help="instead: each mesh's bow along x under a straight TCP drop (beam.DROPS), held by its top "
+                         "layer and by the authors' grasp (drop_table)")
     args = ap.parse_args(argv)
     for m in args.meshes:
         try:
@@ -322,6 +371,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             ap.error(str(e))
     meshes = args.meshes
+    if args.drop:
+        print(markdown(drop_table(meshes)))
+        return 0
     m = scene.load()
     th = theory(m)
     print(f"theory (L = {th.length:.3f} m, b = {th.width:.3f} m, E = {th.young:.3g} Pa): EA/L = {th.axial:.1f} N/m, "
