@@ -57,11 +57,13 @@ def test_refining_the_mesh_converges_to_beam_theory(coarse):
 
 def test_mesh_names():
     """``sim.load(mesh=...)``: the named meshes and NxL, with the layer spacing following the bar's length."""
-    assert scene.mesh_overrides("paper") == {"section_nodes": 2, "layers": 17}
-    assert scene.mesh_overrides("fine") == {"section_nodes": 4, "layers": 65}
-    assert scene.mesh_overrides("converged") == {"section_nodes": 12, "layers": 193}
-    assert scene.mesh_overrides("FINE", length=0.515) == {"section_nodes": 4, "layers": 33}
-    assert scene.mesh_overrides("3x33") == {"section_nodes": 3, "layers": 33}
+    grid = {"end_centres": False}
+    assert scene.mesh_overrides("paper") == {"section_nodes": 2, "layers": 17, **grid}
+    assert scene.mesh_overrides("fine") == {"section_nodes": 4, "layers": 65, **grid}
+    assert scene.mesh_overrides("converged") == {"section_nodes": 12, "layers": 193, **grid}
+    assert scene.mesh_overrides("FINE", length=0.515) == {"section_nodes": 4, "layers": 33, **grid}
+    assert scene.mesh_overrides("3x33") == {"section_nodes": 3, "layers": 33, **grid}
+    assert scene.mesh_overrides("authors") == {"section_nodes": 2, "layers": 17, "end_centres": True}
     for bad in ("coarse", "3x", "axb"):
         with pytest.raises(ValueError, match="unknown mesh"):
             scene.mesh_overrides(bad)
@@ -107,3 +109,14 @@ def test_ladder_table_rows_and_markdown():
     assert rows[1][key] == 0.0 and rows[0][key] > 0.0
     table = beam.markdown(rows).splitlines()
     assert table[0].startswith("| mesh | vertices |") and key in table[0] and len(table) == 4
+
+
+def test_drop_table_bows_the_authors_grasp_toward_minus_x():
+    """``python -m mjx_dlo.sim.beam --drop``: per mesh, the top-layer grasp and the authors' (REFERENCE.md: their
+    bar bows toward -x, by 3, 11 and 48 mm at 1, 2 and 3 cm drops); the paper's grid has no top centre node."""
+    rows = beam.drop_table(["paper", "authors"])
+    assert [(r["mesh"], r["attachment"]) for r in rows] == [
+        ("2x2x17", "top"), ("2x2x17 + end centres", "top"), ("2x2x17 + end centres", "authors")]
+    bows = np.array([[r[f"x at {d} mm drop, mm"] for d in (10, 20, 30)] for r in rows])
+    assert np.all(np.abs(bows[:2]) < 2.0), bows
+    assert np.all(np.diff(bows[2]) < 0) and bows[2, 2] < -10.0, bows
