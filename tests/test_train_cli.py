@@ -67,6 +67,25 @@ def test_position_agent_tiny_run(tmp_path, cli_env):
     assert r.returncode == 2 and "pass resume=true" in r.stderr, r.stderr[-2000:]
 
 
+def test_a_run_on_the_authors_scene_is_evaluated_on_it_only(tmp_path, cli_env):
+    """``mesh=authors attachment=authors``: the run trains on that scene (its hash in the checkpoint), and
+    ``eval.py`` refuses it on the default scene, naming the options that select its own."""
+    from mjx_dlo import sim
+
+    out = tmp_path / "authors"
+    run_cli(["agent=position", "mesh=authors", "attachment=authors", "num_envs=2", "episodes=1", "episode_length=3",
+             "n_per_zeta=1", "batch_size=4", f"out={out}", "progress=false"], cli_env)
+    meta = ddpg.load_policy(out).meta
+    assert meta["sim"]["scene_hash"] == sim.load(mesh="authors", attachment="authors").scene_hash
+    assert meta["config"]["mesh"] == "authors" and meta["config"]["attachment"] == "authors"
+    r = subprocess.run([sys.executable, "eval.py", "--rewards", "max", "--runs", f"position:max={out}",
+                        "--no-progress"], cwd=ROOT, env=cli_env, capture_output=True, text=True, timeout=400)
+    assert r.returncode == 2 and "trained on another scene" in r.stderr and "--attachment" in r.stderr, r.stderr
+    bad = subprocess.run([sys.executable, "train.py", "agent=position", "attachment=fingers"], cwd=ROOT,
+                         env=cli_env, capture_output=True, text=True, timeout=400)
+    assert bad.returncode != 0 and "attachment must be one of" in bad.stdout + bad.stderr
+
+
 def test_budget_groups_compose():
     """``budget=fast`` sets the CPU recipe over the agent's defaults with the paper's transition budget (32 x 100
     x 300 = 240 x 40 x 100 = 960,000 transitions); command-line keys still win."""

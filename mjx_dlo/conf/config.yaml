@@ -12,6 +12,8 @@ defaults:
 
 # environment
 reward: max              # max, mean, sum, dtw
+mesh: paper              # the bar's mesh: paper, fine, converged, authors, or NxL (sim.load(mesh=...))
+attachment: top          # how the gripper holds the bar: top (its top layer) or authors (their three nodes)
 goals: null              # goal set (seen, unseen, large, val, *_flat) or an .npz file; null: seen
 box: null                # pose box: zeta, flat, union; null: the goal's zeta box (ac3 / ac6: union, flat on *_flat)
 n_per_zeta: 125          # goal-set size per orientation (x 8); generated and cached on first use

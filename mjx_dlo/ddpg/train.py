@@ -61,6 +61,8 @@ class TrainConfig:
 
     mode: str = "position"  # environment / agent: position (Agent_p), orientation (Agent_o), ac3, ac6
     reward: str = "max"  # reward metric: max, mean, sum, dtw (mjx_dlo.envs.rewards)
+    mesh: str = "paper"  # the bar's mesh (sim.load(mesh=...)): paper, fine, converged, authors, or NxL
+    attachment: str = "top"  # how the gripper holds the bar: top (its top layer) or authors (their three nodes)
     goals: str | None = None  # goal set name or .npz path; None: seen
     box: str | None = None  # pose-box rule (mjx_dlo.envs.workspace.BOX_RULES); None: the mode's default (mjx_dlo.make)
     n_per_zeta: int = 125  # goal-set size per orientation when the set is generated (8 orientations)
@@ -108,6 +110,11 @@ class TrainConfig:
             raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of workers ({self.workers})")
         if not 0.0 < self.tau <= 1.0 or not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau {self.tau}, gamma {self.gamma}")
+        from mjx_dlo.sim.scene import ATTACHMENTS, mesh_overrides
+
+        mesh_overrides(self.mesh)  # a ValueError naming the meshes
+        if self.attachment not in ATTACHMENTS:
+            raise ValueError(f"attachment must be one of {ATTACHMENTS}, got {self.attachment!r}")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -141,11 +148,15 @@ class TrainingState:
 
 
 def make_env(cfg: TrainConfig, model=None, progress: bool = True):
-    """The environment of ``cfg`` (:func:`mjx_dlo.make`)."""
+    """The environment of ``cfg`` (:func:`mjx_dlo.make`) on ``model`` (default the scene of ``cfg.mesh`` and
+    ``cfg.attachment``)."""
+    from mjx_dlo import sim
     from mjx_dlo.envs import make
 
     if cfg.mode not in MODES:
         raise ValueError(f"unknown agent {cfg.mode!r}; choose from {MODES}")
+    if model is None:
+        model = sim.load(mesh=cfg.mesh, attachment=cfg.attachment)
     return make(cfg.mode, reward=cfg.reward, goals=cfg.goals, delta=cfg.delta, episode_length=cfg.episode_length,
                 one_shot=cfg.one_shot, model=model, n_per_zeta=cfg.n_per_zeta, goal_folder=cfg.goal_folder,
                 progress=progress, box=cfg.box)

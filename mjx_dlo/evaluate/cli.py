@@ -70,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--zeta-errors", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0],
                      help="zeta errors (degrees) of the SR-against-zeta-error sweep")
     how.add_argument("--mujoco-timestep", type=float, default=0.5, help="MuJoCo C engine timestep, s")
+    how.add_argument("--mesh", default="paper",
+                     help="the bar's mesh of the scene evaluated on (sim.load(mesh=...)): paper, fine, converged, "
+                          "authors, or NxL; the agents must have been trained on the same scene")
+    how.add_argument("--attachment", default="top", help="how the gripper holds the bar: top or authors")
     how.add_argument("--batch", type=int, default=256, help="episodes per jitted call")
     how.add_argument("--chunk", type=int, default=64, help="bars settled at once within a batch (env.step_batch)")
     out = ap.add_argument_group("output")
@@ -113,6 +117,14 @@ def check_args(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--deltas must be positive (cm)")
     if args.train_missing and not args.outputs:
         ap.error("--train-missing trains into --outputs: pass --outputs DIR too")
+    from mjx_dlo.sim.scene import ATTACHMENTS, mesh_overrides
+
+    try:
+        mesh_overrides(args.mesh)
+    except ValueError as e:
+        ap.error(f"--mesh: {e}")
+    if args.attachment not in ATTACHMENTS:
+        ap.error(f"--attachment must be one of {', '.join(ATTACHMENTS)}, got {args.attachment!r}")
 
 
 class Run:
@@ -370,7 +382,9 @@ def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[s
     from mjx_dlo import artifacts
 
     if args.outputs:
-        train_args = shlex.split(args.train_args)
+        scene_args = [f"{k}={v}" for k, v, default in (("mesh", args.mesh, "paper"),
+                                                          ("attachment", args.attachment, "top")) if v != default]
+        train_args = [*scene_args, *shlex.split(args.train_args)]
         try:
             paths = runs_lib.locate(slots, given, args.outputs, train_args)
         except runs_lib.MissingRun as e:
@@ -378,9 +392,9 @@ def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[s
                 raise
             runs_lib.train_missing(e.slots, args.outputs, train_args)
             paths = runs_lib.locate(slots, given, args.outputs, train_args)
-        return {s: {None: runs_lib.load(s, p)} for s, p in paths.items()}
+        return {s: {None: runs_lib.load(s, p, scene_hash)} for s, p in paths.items()}
     root = Path(args.artifacts) if args.artifacts else artifacts.ROOT
-    out = {s: {None: runs_lib.load(s, p)} for s, p in given.items()}
+    out = {s: {None: runs_lib.load(s, p, scene_hash)} for s, p in given.items()}
     for slot in (s for s in slots if s not in given):
         have = artifacts.shipped_seeds(slot, root)
         seeds = have if not args.seeds else [k for k in args.seeds if k in have]
@@ -417,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
             robustness.select(args.variants)
         slots = needed_slots(args)
         given = runs_lib.parse_runs(args.runs)
-        model = sim.load()
+        model = sim.load(mesh=args.mesh, attachment=args.attachment)
         trained = load_trained(args, slots, given, model.scene_hash)
     except (runs_lib.MissingRun, CheckpointError, artifacts.ArtifactError, FileNotFoundError, ValueError,
             RuntimeError) as e:

@@ -131,12 +131,20 @@ def locate(slots, given: dict[str, Path], root: str | Path, train_args: list[str
     return out
 
 
-def load(slot: str, path: Path):
-    """The :class:`mjx_dlo.evaluate.agents.Trained` of a run, checked against the slot (CheckpointError)."""
+def load(slot: str, path: Path, scene_hash: str | None = None):
+    """The :class:`mjx_dlo.evaluate.agents.Trained` of a run, checked against the slot and (``scene_hash`` given)
+    the scene it is evaluated on (CheckpointError)."""
     from mjx_dlo.evaluate.agents import Trained
 
     mode, reward = slot_mode(slot)
     policy = ckpt.load_policy(path, mode=mode)
+    trained_on = policy.meta.get("sim", {}).get("scene_hash")
+    if scene_hash is not None and trained_on is not None and trained_on != scene_hash:
+        cfg = policy.meta.get("config", {})
+        raise ckpt.CheckpointError(
+            f"{path} was trained on another scene ({trained_on[:12]}, mesh {cfg.get('mesh', 'paper')!r}, attachment "
+            f"{cfg.get('attachment', 'top')!r}) than the one evaluated ({scene_hash[:12]}): pass its --mesh and "
+            "--attachment")
     got = policy.meta.get("config", {}).get("reward", "max")
     if slot.startswith("position:") and got != reward:
         raise ckpt.CheckpointError(f"{path} was trained with reward {got!r}, not {reward!r}: pass it as "
