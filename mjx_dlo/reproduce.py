@@ -255,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                                 "(default the shipped mjx_dlo/pretrained)")
     ap.add_argument("--train-args", default="", help="extra train.py overrides for every job, e.g. "
                                                      "'episodes=10' (a smaller budget)")
+    ap.add_argument("--mesh", default="paper", help="the bar's mesh of every job and table (train.py mesh=...)")
+    ap.add_argument("--attachment", default="top", help="how the gripper holds the bar: top or authors")
     ap.add_argument("--n-per-zeta", type=int, default=125, help="goals per orientation of the test sets (x 8)")
     ap.add_argument("--launcher", choices=("none", "joblib", "submitit_slurm", "submitit_local"), default="none",
                     help="none: one train.py run per job, in turn; otherwise one Hydra multirun per agent")
@@ -279,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.score:
         n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
         try:
-            rows = score(args.score, sim.load(), n_val, root / "goals")
+            rows = score(args.score, sim.load(mesh=args.mesh, attachment=args.attachment), n_val, root / "goals")
         except (ValueError, OSError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -289,12 +291,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {r['run']} | " + " | ".join(str(r[k]) for k in RECIPE_FIELDS)
                   + f" | {r['transitions']:,} | {r['final']:.3f} | {r['last_mean']:.3f} | {r['best']:.3f} |")
         return 0
+    scene_args = [f"{k}={v}" for k, v, default in (("mesh", args.mesh, "paper"), ("attachment", args.attachment, "top"))
+                  if v != default]
     try:
-        todo_all = jobs(args.agents, args.seeds, out, shlex.split(args.train_args))
+        todo_all = jobs(args.agents, args.seeds, out, [*scene_args, *shlex.split(args.train_args)])
+        model = sim.load(mesh=args.mesh, attachment=args.attachment)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    model = sim.load()
+    if scene_args and root.resolve() == artifacts.ROOT.resolve():
+        print(f"error: the shipped artifacts ({root}) are the default scene's: pass --root (and --out) for the "
+              f"{' '.join(scene_args)} scene's", file=sys.stderr)
+        return 2
     goal_folder = root / "goals"
     cfgs = {j: run_config(j) for j in todo_all}
     todo = [j for j in todo_all if not done(j, cfgs[j])]
@@ -346,7 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_dlo.evaluate import cli
 
     eval_args = _available(EVAL_ARGS, set(args.agents))
-    eval_args += ["--artifacts", str(root), "--seeds", *map(str, args.seeds), "--n-per-zeta", str(args.n_per_zeta)]
+    eval_args += ["--artifacts", str(root), "--seeds", *map(str, args.seeds), "--n-per-zeta", str(args.n_per_zeta),
+                  "--mesh", args.mesh, "--attachment", args.attachment]
     if goal_folder.resolve() != goals_lib.SHIPPED.resolve():
         eval_args += ["--goal-folder", str(goal_folder)]
     eval_args += shlex.split(args.eval_args) + (["--report", args.report] if args.report else [])

@@ -96,3 +96,16 @@ def test_multirun_commands_sweep_the_seeds(tmp_path, launcher):
     assert "--multirun" in pos and f"hydra/launcher={launcher}" in pos and "seed=0,1,2" in pos
     assert f"out={tmp_path / 'position-max' / 's${seed}'}" in pos
     assert ("hydra.launcher.n_jobs=2" in pos) == (launcher == "joblib")
+
+
+def test_reproduce_on_another_scene_needs_its_own_artifact_folder(tmp_path, capsys):
+    """``--mesh authors --attachment authors``: every job trains on that scene; the shipped artifacts (the default
+    scene's) are not overwritten, so it needs ``--root``."""
+    scene = ["--mesh", "authors", "--attachment", "authors", "--agents", "ac3", "--seeds", "0"]
+    assert reproduce.main([*scene, "--out", str(tmp_path / "out"), "--dry-run"]) == 2
+    assert "pass --root" in capsys.readouterr().err
+    assert reproduce.main([*scene, "--root", str(tmp_path / "root"), "--out", str(tmp_path / "out"),
+                           "--dry-run"]) == 0
+    assert "mesh=authors" in capsys.readouterr().out
+    assert reproduce.main(["--mesh", "coarse", "--root", str(tmp_path / "root"), "--dry-run"]) == 2
+    assert "unknown mesh" in capsys.readouterr().err
