@@ -239,7 +239,7 @@ class Run:
         results = []
         for v in [robustness.TRAINING_BAR, *robustness.select(a.variants)]:
             self.log(f"robustness: bar {v.key} ({v.young_mpa:g} MPa, {v.length:g} m, width {100 * v.width:.2f} cm)")
-            model = self.model if v is robustness.TRAINING_BAR else v.model()
+            model = self.model if v is robustness.TRAINING_BAR else v.model(self.model)
             suite = self._suite(model, a.robust_n_per_zeta, (a.robust_set,))
             eps = [agents_lib.run_agent("multiac6", t, suite, opts=opts)[a.robust_set]
                    for t in self.sets(agents_lib.NEEDS["multiac6"])]

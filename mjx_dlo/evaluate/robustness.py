@@ -51,9 +51,15 @@ class Variant:
         """kg, at the training bar's density."""
         return LINEAR_DENSITY * self.length * (self.width / WIDTH) ** 2
 
-    def model(self) -> SceneModel:
-        """The scene with this bar (``sim.load(length=..., young=..., width=..., mass=...)``)."""
-        return sim.load(length=self.length, young=self.young_mpa * 1e6, width=self.width, mass=self.mass)
+    def model(self, base: SceneModel | None = None) -> SceneModel:
+        """The scene with this bar (``sim.load(length=..., young=..., width=..., mass=...)``), meshed and held as
+        ``base``'s bar (default the paper's mesh and grasp), its layer spacing kept."""
+        kw = {}
+        if base is not None:
+            p = base.params
+            kw = {"section_nodes": p.section_nodes, "end_centres": p.end_centres, "attachment": p.attachment,
+                  "layers": max(3, round((p.layers - 1) * self.length / p.length) + 1)}
+        return sim.load(length=self.length, young=self.young_mpa * 1e6, width=self.width, mass=self.mass, **kw)
 
     def fields(self) -> dict:
         """The variant's columns in the robustness table."""
