@@ -122,19 +122,32 @@ def _lowest(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
     return jnp.linalg.eigvalsh(jax.hessian(e)(x[fm.free].reshape(-1)))[0]
 
 
+def carried(fm: flex.FlexModel, x: jax.Array, pose_a, pose_b) -> jax.Array:
+    """``x`` (nvert, 3) m with each vertex moved by the gripper's rigid motion from ``pose_a`` to ``pose_b`` (each a
+    TCP position (3,) m and rotation (3, 3)), weighted from 0 at the clamp to 1 at the top layer: the start of a
+    static solve after that move."""
+    (pa, ra), (pb, rb) = pose_a, pose_b
+    moved = jnp.asarray(pb) + (x - jnp.asarray(pa)) @ jnp.asarray(rb @ ra.T).T
+    weight = np.linspace(0.0, 1.0, fm.n_layers)[fm.vertex_layer][:, None]
+    return x + weight * (moved - x)
+
+
 def settled_features(model: SceneModel, poses=POSES, increments: int = 1) -> np.ndarray:
     """(len(poses), 4, 3) feature points, m, of the bar under gravity settled (to 1e-9 m) with its TCP at each of
-    ``poses`` (:data:`POSES`), the move from home split into ``increments`` static solves, each warm-started from
-    the last (one is enough for these bending poses, whose equilibrium is unique)."""
+    ``poses`` (:data:`POSES`), the move from home split into ``increments`` static solves. Each solve starts from
+    the last equilibrium carried along with the gripper's move, weighted from 0 at the clamp to 1 at the top
+    (:func:`carried`): moving the held layer alone would shear the top layer's thin elements inside out, and on
+    fine meshes Newton's method then settles into a folded equilibrium of much higher energy."""
     fm = model.flex
     tcp, rot = (np.asarray(a) for a in robot.tcp_pose(model.arm, model.home_q))
     out = []
     for dx, dy, dz, ax, ay in poses:
-        x = fm.x0
+        x, pose = fm.x0, (tcp, rot)
         for k in range(1, increments + 1):
             f = k / increments
-            r = rot @ np.asarray(rot_x(f * ax)) @ np.asarray(rot_y(f * ay))
-            x, ok = _settle(fm, x, scene.held_positions(model, jnp.asarray(tcp + f * np.array([dx, dy, dz])), r))
+            nxt = (tcp + f * np.array([dx, dy, dz]), rot @ np.asarray(rot_x(f * ax)) @ np.asarray(rot_y(f * ay)))
+            x, ok = _settle(fm, carried(fm, x, pose, nxt), scene.held_positions(model, *map(jnp.asarray, nxt)))
+            pose = nxt
             if not bool(ok):
                 raise RuntimeError(f"the {model.params.section_nodes}x{model.params.layers} bar found no equilibrium "
                                    f"at pose {(dx, dy, dz, ax, ay)} (step {k} of {increments})")
