@@ -102,6 +102,30 @@ def test_settled_features_at_the_bending_poses(coarse):
     assert 0.08 < one[1, 3, 1] - home[3, 1] < 0.10 and abs(one[1, 3, 0] - home[3, 0]) < 1e-3
 
 
+def test_settled_features_follow_the_clamped_guided_beam_on_a_thin_layered_mesh():
+    """On 4 x 4 x 129 nodes (8 mm layers), settling the bar after a 10 cm sideways move of the TCP from the rest
+    shape with only the held layer moved folds the top elements into an equilibrium of 9x the energy, 2 cm
+    off; ``settled_features`` (the bar carried along with the gripper first) gives the clamped-guided beam's
+    cubic, x = 10 cm (3 s^2 - 2 s^3) at height fraction s, within 3 mm (gravity)."""
+    import jax.numpy as jnp
+
+    from mjx_dlo.sim import flex, robot
+
+    model = scene.load(mesh="4x129")
+    fm = model.flex
+    f = beam.settled_features(model, poses=(beam.POSES[0],))[0]
+    s = (f[:, 2] - float(fm.x0[0, 2])) / model.params.length
+    cubic = scene.BAR_AXIS_XY[0] + model.params.width / 2 + scene.MARKER_OFFSET + 0.1 * (3 * s**2 - 2 * s**3)
+    assert np.max(np.abs(f[:, 0] - cubic)) < 3e-3, (f[:, 0], cubic)
+    tcp, rot = (np.asarray(a) for a in robot.tcp_pose(model.arm, model.home_q))
+    held = scene.held_positions(model, jnp.asarray(tcp + np.array([0.1, 0.0, 0.0])), jnp.asarray(rot))
+    folded, ok = beam._settle(fm, fm.x0, held)
+    carried, ok2 = beam._settle(fm, beam.carried(fm, fm.x0, (tcp, rot), (tcp + np.array([0.1, 0.0, 0.0]), rot)), held)
+    assert bool(ok) and bool(ok2)
+    assert float(flex.energy(fm, folded)) > 5 * float(flex.energy(fm, carried))
+    assert np.max(np.abs(np.asarray(scene.feature_points(model, folded))[:, 0] - cubic)) > 0.01
+
+
 def test_ladder_table_rows_and_markdown():
     rows = beam.ladder_table(["2x17", "3x9"], onset=False, features=True)
     assert [r["mesh"] for r in rows] == ["2x2x17", "3x3x9"]
