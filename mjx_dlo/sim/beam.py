@@ -162,13 +162,15 @@ DROPS = (0.0, 0.01, 0.02, 0.03)
 def straight_drop(model: SceneModel, drops=DROPS, step: float = 0.005) -> np.ndarray:
     """(len(drops), 4, 3) feature points, m, of the bar under gravity settled (to 1e-9 m) with the TCP lowered
     straight down from home, pointing down, by each of ``drops`` (m, multiples of ``step``), in static solves
-    ``step`` m apart, each warm-started from the last (the branch a slow drop follows)."""
+    ``step`` m apart, each started from the last carried along (:func:`carried`; the branch a slow drop follows)."""
     fm = model.flex
     tcp, rot = (np.asarray(a) for a in robot.tcp_pose(model.arm, model.home_q))
     x, out = fm.x0, []
     n = int(round(max(drops) / step))
     for k in range(n + 1):
-        x, ok = _settle(fm, x, scene.held_positions(model, jnp.asarray(tcp - np.array([0.0, 0.0, k * step])), rot))
+        at, before = tcp - np.array([0.0, 0.0, k * step]), tcp - np.array([0.0, 0.0, max(k - 1, 0) * step])
+        x = carried(fm, x, (before, rot), (at, rot))
+        x, ok = _settle(fm, x, scene.held_positions(model, jnp.asarray(at), rot))
         if not bool(ok):
             raise RuntimeError(f"no equilibrium at a {1e3 * k * step:.0f} mm drop")
         if any(abs(k * step - d) < 1e-9 for d in drops):
