@@ -143,12 +143,17 @@ class FlexModel:
 
     @property
     def vertex_layer(self) -> np.ndarray:
-        """(nvert,) the node layer of each vertex (a pinned vertex outside the layers: 0; a held one: the top)."""
-        n = self.x0.shape[0]
-        layer = np.arange(n) // self.n_per
-        extra = np.arange(self.n_layers * self.n_per, n)
-        layer[extra] = np.where(np.isin(extra, self.held_ids), self.n_layers - 1, 0)
-        return layer
+        """(nvert,) the node layer of each vertex (:func:`vertex_layers`)."""
+        return vertex_layers(self.x0.shape[0], self.n_layers, self.n_per, self.held_ids)
+
+
+def vertex_layers(nvert: int, n_layers: int, n_per: int, held_ids) -> np.ndarray:
+    """(nvert,) the node layer of each of ``nvert`` layer-major vertices; a vertex after the layers (an end-face
+    centre node) is in the top layer if it is among ``held_ids``, else in the clamped one."""
+    layer = np.arange(nvert) // n_per
+    extra = np.arange(n_layers * n_per, nvert)
+    layer[extra] = np.where(np.isin(extra, held_ids), n_layers - 1, 0)
+    return layer
 
 
 def _index(ids: tuple) -> slice | np.ndarray:

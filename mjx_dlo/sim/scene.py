@@ -233,8 +233,8 @@ def authors_mesh(p: SceneParams) -> tuple[np.ndarray, np.ndarray]:
 
 def pinned_ids(p: SceneParams) -> tuple[int, ...]:
     """JAX indices of the clamped vertices: the bottom layer (and the authors' bottom centre node)."""
-    extra = (p.layers * 4,) if p.end_centres else ()
-    return tuple(range(p.section_nodes**2)) + extra
+    n_per = p.section_nodes**2
+    return tuple(range(n_per)) + ((p.layers * n_per,) if p.end_centres else ())
 
 
 def held_ids(p: SceneParams, tcp_rot: np.ndarray | None = None) -> tuple[int, ...]:
@@ -449,15 +449,10 @@ def _flex_model(m: mujoco.MjModel, order: np.ndarray, p: SceneParams) -> flex.Fl
     tets = inv[m.flex_elem.reshape(-1, 4)]
     n_per = p.section_nodes**2
     pinned, held = pinned_ids(p), held_ids(p)
-    vertex_layer = np.arange(len(order)) // n_per
-    vertex_layer[p.layers * n_per:] = [0, p.layers - 1][: len(order) - p.layers * n_per]
+    vertex_layer = flex.vertex_layers(len(order), p.layers, n_per, held)
     by_pair = np.argsort(vertex_layer[tets].min(axis=1), kind="stable")
     tets = tets[by_pair]
-    iu = np.triu_indices(6)
-    packed = m.flex_stiffness.reshape(-1, 24)[by_pair, :21]
-    k = np.zeros((len(tets), 6, 6))
-    k[:, iu[0], iu[1]] = packed
-    k[:, iu[1], iu[0]] = packed
+    k = _unpack_stiffness(m.flex_stiffness.reshape(-1, 24)[by_pair, :21])
     g = x0[tets[:, flex.TET_EDGES[:, 0]]] - x0[tets[:, flex.TET_EDGES[:, 1]]]
     body = m.flex_vertbodyid[order]
     # pinned vertices sit on the world body: MuJoCo's flexcomp spreads the mass evenly over the vertices
@@ -552,12 +547,23 @@ def _vertex_order(m: mujoco.MjModel, p: SceneParams) -> np.ndarray:
 def _held_model(xml: str, p: SceneParams) -> tuple[mujoco.MjModel, np.ndarray, mujoco.MjModel]:
     """MuJoCo's scene with the bar's held vertices on the hand (:func:`_attach_to_hand`), the JAX vertex order,
     and the model it was made from (held vertices pinned, the rest of the bar free)."""
-    spec, m_free = _compile(_pin(xml, p, held_ids(p)))
+    held = list(held_ids(p))
+    spec, m_free = _compile(_pin(xml, p, held))
     order = _vertex_order(m_free, p)
-    _attach_to_hand(spec, m_free, order[list(held_ids(p))])
+    _attach_to_hand(spec, m_free, order[held])
     m_held = spec.compile()
     _copy_rest_geometry(m_free, m_held)
     return m_held, order, m_free
+
+
+def _unpack_stiffness(packed: np.ndarray) -> np.ndarray:
+    """The symmetric 6 x 6 edge stiffness (..., 6, 6) of MuJoCo's packed upper triangles (..., 21) (row-major,
+    ``numpy.triu_indices(6)``)."""
+    iu = np.triu_indices(6)
+    k = np.zeros((*packed.shape[:-1], 6, 6))
+    k[..., iu[0], iu[1]] = packed
+    k[..., iu[1], iu[0]] = packed
+    return k
 
 
 def _copy_rest_geometry(m_free: mujoco.MjModel, m_held: mujoco.MjModel) -> None:
@@ -569,15 +575,11 @@ def _copy_rest_geometry(m_free: mujoco.MjModel, m_held: mujoco.MjModel) -> None:
     if np.any(np.sort(old, axis=1) != np.sort(new, axis=1)):
         raise RuntimeError("MuJoCo's held scene does not hold the bar's tetrahedra")
     k = m_free.flex_stiffness.reshape(-1, 24).copy()
-    iu = np.triu_indices(6)
     edge = {frozenset(e): i for i, e in enumerate(flex.TET_EDGES.tolist())}
     for t in np.flatnonzero(np.any(old != new, axis=1)):
         local = [int(np.flatnonzero(old[t] == v)[0]) for v in new[t]]  # new local vertex -> old local vertex
         perm = [edge[frozenset((local[a], local[b]))] for a, b in flex.TET_EDGES]
-        full = np.zeros((6, 6))
-        full[iu] = k[t, :21]
-        full[iu[1], iu[0]] = k[t, :21]
-        k[t, :21] = full[np.ix_(perm, perm)][iu]
+        k[t, :21] = _unpack_stiffness(k[t, :21])[np.ix_(perm, perm)][np.triu_indices(6)]
     m_held.flex_stiffness[:] = k.reshape(-1)
     length = {frozenset(e): v for e, v in zip(m_free.flex_edge.tolist(), m_free.flexedge_length0, strict=True)}
     m_held.flexedge_length0[:] = [length[frozenset(e)] for e in m_held.flex_edge.tolist()]
