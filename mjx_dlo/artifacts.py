@@ -219,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     except ArtifactError as e:
         print(f"error: {e}")
         return 2
-    print(f"{root}: simulator version {man['sim_version']}, scene {man['scene_hash'][:12]}, "
+    scene = " ".join(man.get("scene_args") or []) or "the default scene"
+    print(f"{root}: simulator version {man['sim_version']}, scene {man['scene_hash'][:12]} ({scene}), "
           f"{len(man['files'])} files verified")
     for slot in shipped_slots(root):
         print(f"  agent {slot}: seeds {shipped_seeds(slot, root)}")

@@ -6,8 +6,11 @@
    paper's 0.96 M transitions per bar agent: ``budget=fast``, 240 environments x 40 episodes x 100 steps;
    Agent_o the paper's 32 x 60 x 100). Each job is one ``python train.py`` run in ``--out/<slot>/s<seed>``,
    started with ``resume=true``: a job stopped half way goes on from its last checkpoint, a finished one is
-   skipped. ``--launcher joblib`` (or ``submitit`` for a SLURM cluster, with ``hydra-submitit-launcher``
-   installed) runs the seeds of each agent as one Hydra multirun instead.
+   skipped. In a ``--root`` folder of one's own, an agent it already holds (exported with the same config, on
+   the same scene) is kept even when its run folder is gone, as in a fresh clone of a repository that holds
+   that folder; the shipped folder is rebuilt from scratch. ``--launcher joblib`` (or ``submitit`` for a
+   SLURM cluster, with ``hydra-submitit-launcher`` installed) runs the seeds of each agent as one Hydra
+   multirun instead.
 3. **Validation curves**: every checkpoint of every run is evaluated on the validation set (``val``): success
    at 5 cm (3 degrees for Agent_o) against transitions.
 4. **Export**: the final actors, their config, training log and validation curve go to ``<root>/agents``, and
@@ -35,6 +38,7 @@ import numpy as np
 
 from mjx_dlo import artifacts
 from mjx_dlo.envs import goals as goals_lib
+from mjx_dlo.sim.scene import variant_args
 
 #: The agents of Tables I, II and III: slot -> train.py overrides.
 JOBS = {
@@ -114,6 +118,28 @@ def done(job: Job, cfg: dict) -> bool:
     except ckpt.CheckpointError:
         return False
     return int(meta["steps"]) >= int(cfg["episodes"]) * int(cfg["episode_length"] or 300)
+
+
+#: Config keys that say where and how a run is logged, not what it trains.
+BOOKKEEPING = ("out", "resume", "progress", "tensorboard")
+
+
+def exported(job: Job, cfg: dict, root: Path, scene_hash: str) -> bool:
+    """Whether ``root`` already ships the job's final agent, trained with the same config on the same scene
+    (its run folder may be gone: a fresh clone of a repository holding the artifact folder)."""
+    import json
+
+    rel = artifacts.agent_path(job.slot, job.seed, root).relative_to(root).as_posix()
+    try:
+        man = artifacts.verify(root, scene_hash=scene_hash, paths=[rel])
+        meta = json.loads((Path(root) / rel / "meta.json").read_text())
+    except (artifacts.ArtifactError, OSError, ValueError):
+        return False
+    if not any(k.startswith(rel + "/") for k in man.get("files", {})) or not (Path(root) / rel / "curve.csv").is_file():
+        return False
+    final = int(cfg["episodes"]) * int(cfg["episode_length"] or 300)
+    same = all(str(v) == str(cfg.get(k)) for k, v in meta.get("config", {}).items() if k not in BOOKKEEPING)
+    return same and int(meta.get("steps", -1)) >= final
 
 
 def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int) -> tuple[str, float]:
@@ -291,8 +317,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {r['run']} | " + " | ".join(str(r[k]) for k in RECIPE_FIELDS)
                   + f" | {r['transitions']:,} | {r['final']:.3f} | {r['last_mean']:.3f} | {r['best']:.3f} |")
         return 0
-    scene_args = [f"{k}={v}" for k, v, default in (("mesh", args.mesh, "paper"), ("attachment", args.attachment, "top"))
-                  if v != default]
+    scene_args = variant_args(args.mesh, args.attachment)
     try:
         todo_all = jobs(args.agents, args.seeds, out, [*scene_args, *shlex.split(args.train_args)])
         model = sim.load(mesh=args.mesh, attachment=args.attachment)
@@ -305,7 +330,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     goal_folder = root / "goals"
     cfgs = {j: run_config(j) for j in todo_all}
-    todo = [j for j in todo_all if not done(j, cfgs[j])]
+    own_root = root.resolve() != artifacts.ROOT.resolve()  # the shipped folder is rebuilt from scratch
+    shipped = {j for j in todo_all if own_root and not done(j, cfgs[j])
+               and exported(j, cfgs[j], root, model.scene_hash)}
+    todo = [j for j in todo_all if not done(j, cfgs[j]) and j not in shipped]
     n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
     points = sum(int(c["episodes"]) // max(1, int(c["checkpoint_every"])) + 1 for c in cfgs.values())
     text, seconds = plan(todo, cfgs, missing_goal_sets(goal_folder, model, args.n_per_zeta), points)
@@ -328,6 +356,8 @@ def main(argv: list[str] | None = None) -> int:
                     raise RuntimeError(f"{shlex.join(c)} failed with exit status {r.returncode}")
         trained = 0
         for j in todo_all:
+            if j in shipped:
+                continue  # exported before, its run folder gone: nothing to train or export
             if not done(j, cfgs[j]):
                 if args.max_jobs is not None and trained >= args.max_jobs:
                     continue
@@ -336,12 +366,13 @@ def main(argv: list[str] | None = None) -> int:
                 if not done(j, cfgs[j]):
                     raise RuntimeError(f"{j.slot} seed {j.seed} did not finish (see {j.folder})")
             artifacts.export_agent(j.folder, j.slot, j.seed, root, curve(j, model, n_val, goal_folder))
-            artifacts.write_manifest(root, model.scene_hash)  # after each job: what is done is committable
+            # after each job: what is done is committable
+            artifacts.write_manifest(root, model.scene_hash, {"scene_args": scene_args})
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    artifacts.write_manifest(root, model.scene_hash)
-    left = [j for j in todo_all if not done(j, cfgs[j])]
+    artifacts.write_manifest(root, model.scene_hash, {"scene_args": scene_args})
+    left = [j for j in todo_all if not done(j, cfgs[j]) and j not in shipped]
     if left:
         print(f"stopped with {len(left)} training job(s) left (--max-jobs {args.max_jobs}); the finished ones are "
               f"exported to {root / 'agents'}: rerun to go on")

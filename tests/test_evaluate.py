@@ -308,17 +308,22 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
 
 
 def test_report_sections_per_engine():
-    """A comparison on MuJoCo's C engine, or on the authors' zeta = 0 AC sets, gets its own report section: it does
-    not replace the JAX table on the paper's sets."""
+    """A comparison on MuJoCo's C engine, on the authors' zeta = 0 AC sets, or any table on another scene gets its
+    own report section: it does not replace the JAX table on the paper's sets and scene."""
     from types import SimpleNamespace
 
-    def run(*backends, ac_sets="paper"):
-        return SimpleNamespace(args=SimpleNamespace(backend=list(backends), ac_sets=ac_sets))
+    def run(*backends, ac_sets="paper", mesh="paper", attachment="top"):
+        return SimpleNamespace(args=SimpleNamespace(backend=list(backends), ac_sets=ac_sets, mesh=mesh,
+                                                    attachment=attachment))
 
     assert cli.Run.section_name(run("jax"), "compare") == "compare"
     assert cli.Run.section_name(run("jax", "mujoco"), "compare") == "compare-jax-mujoco"
     assert cli.Run.section_name(run("mujoco"), "orientation") == "orientation"
     assert cli.Run.section_name(run("jax", ac_sets="flat"), "compare") == "compare-flat"  # the authors' AC sets
+    authors = run("jax", mesh="authors", attachment="authors")
+    assert cli.Run.section_name(authors, "compare") == "compare-mesh=authors-attachment=authors"
+    assert cli.Run.section_name(authors, "claims") == "claims-mesh=authors-attachment=authors"
+    assert cli.Run.section_name(run("jax", mesh="fine"), "rewards") == "rewards-mesh=fine"
     # the claims judge the paper's protocol: a flat run leaves their section alone (it would call _emit)
     flat = run("jax", ac_sets="flat")
     flat.tables, flat.section_name = [SimpleNamespace(name="compare")], lambda t: cli.Run.section_name(flat, t)

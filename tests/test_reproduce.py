@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -84,6 +85,16 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch, capsys):
     assert f"| {shipped} | 4 | 3 | 2 | 1 | 8 | 24 |" in capsys.readouterr().out
     assert reproduce.main(["--score", str(tmp_path), "--root", str(root)]) == 2
     assert "not a training run folder" in capsys.readouterr().err
+    # a fresh clone of a repository holding the artifact folder, without the run folders: what is exported is
+    # kept, on the same config only
+    shutil.rmtree(out)
+    assert reproduce.main([*argv, "--dry-run"]) == 0
+    assert "3 of 3 trainings already done" in capsys.readouterr().out
+    assert reproduce.main([*argv, "--max-jobs", "0"]) == 0  # nothing to train: straight to the tables
+    assert not (out / "position-max").exists() and (out / "eval" / "compare.csv").is_file()
+    changed = [a.replace("episodes=2", "episodes=3") for a in argv]
+    assert reproduce.main([*changed, "--dry-run"]) == 0
+    assert "0 of 3 trainings already done" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])

@@ -55,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--goals-per-set", type=int, metavar="N", help="evaluate N goals of each set (default all)")
     how.add_argument("--n-per-zeta", type=int, default=125, help="goals per orientation of generated sets (x 8)")
     how.add_argument("--goal-seed", type=int, default=0, help="seed of the generated goal sets")
-    how.add_argument("--goal-folder", help="goal-set cache folder (default $MJX_DLO_CACHE/goals)")
+    how.add_argument("--goal-folder", help="goal-set cache folder (default the --artifacts folder's goals/, "
+                                           "else $MJX_DLO_CACHE/goals)")
     how.add_argument("--sets", nargs="+", choices=agents_lib.SET_NAMES, default=list(agents_lib.SET_NAMES))
     how.add_argument("--steps", type=int, default=30, help="control steps per test episode (the paper: 30)")
     how.add_argument("--deltas", nargs="+", type=float, default=[5.0, 3.0], help="success thresholds, cm")
@@ -144,16 +145,22 @@ class Run:
         self.notes: list[str] = []
         self.chained: list = []
         self.model = model if model is not None else sim.load()
-        self.suite = self._suite(self.model, args.n_per_zeta, args.sets)
+        self.suite = self._suite(self.model, args.n_per_zeta, args.sets, args.goal_folder or self.artifact_goals())
         self.opts = {b: agents_lib.Options(steps=args.steps, stop=min(args.deltas) / 100.0, backend=b,
                                            mujoco_timestep=args.mujoco_timestep, ac_sets=args.ac_sets,
                                            batch=args.batch, chunk=args.chunk, progress=self.progress)
                      for b in args.backend}
 
-    def _suite(self, model, n_per_zeta, sets):
+    def _suite(self, model, n_per_zeta, sets, folder=None):
         a = self.args
         return agents_lib.Suite(model, n_per_zeta=n_per_zeta, goals_per_set=a.goals_per_set, seed=a.goal_seed,
-                                folder=a.goal_folder, sets=sets, progress=self.progress)
+                                folder=folder or a.goal_folder, sets=sets, progress=self.progress)
+
+    def artifact_goals(self) -> Path | None:
+        """The goal sets of an ``--artifacts`` folder (``<folder>/goals``), where it has them: they were made on
+        its scene, as its agents were."""
+        folder = Path(self.args.artifacts) / "goals" if getattr(self.args, "artifacts", None) else None
+        return folder if folder is not None and folder.is_dir() else None
 
     def log(self, msg: str) -> None:
         print(msg, flush=True)
@@ -274,7 +281,7 @@ class Run:
         protocol on the JAX engine (a run on other AC sets or engines would replace them with a partial table)."""
         from mjx_dlo.evaluate import claims
 
-        if self.section_name("compare") != "compare":
+        if list(self.args.backend) != ["jax"] or self.args.ac_sets != "paper":
             return
         made = {t.name: t for t in self.tables}
         if {"compare", "rewards", "orientation"} & set(made):
@@ -292,6 +299,8 @@ class Run:
         return text + f"; up to {self.args.steps} steps, break on done; success on the {crit}."
 
     def _emit(self, table, figure) -> None:
+        if Run.scene_args(self):  # every table and figure says which scene it was measured on
+            table.title = f"{table.title} ({', '.join(Run.scene_args(self))})"
         files = table.write(self.out, figure)
         self.tables.append(table)
         print("\n" + table.text(), flush=True)
@@ -345,15 +354,23 @@ class Run:
         print("  -> " + ", ".join(str(v) for k, v in out.items() if k != "caption"), flush=True)
         return out
 
+    def scene_args(self) -> list[str]:
+        """The scene options that differ from the default scene's (``["mesh=authors", ...]``; empty on it)."""
+        from mjx_dlo.sim.scene import variant_args
+
+        return variant_args(self.args.mesh, self.args.attachment)
+
     def section_name(self, table: str) -> str:
-        """The report section a table goes to: one per table and engine set, so that a comparison on MuJoCo's
-        C engine, or AC3 / AC6 on the authors' zeta = 0 sets, does not replace the JAX one on the paper's sets
-        (``compare``, ``compare-jax-mujoco``, ``compare-flat``, ...)."""
-        if table != "compare":
-            return table
-        backends = list(self.args.backend)
-        name = table if backends == ["jax"] else f"{table}-{'-'.join(backends)}"
-        return name if self.args.ac_sets == "paper" else f"{name}-flat"
+        """The report section a table goes to: one per table, engine set and scene, so that a comparison on
+        MuJoCo's C engine, AC3 / AC6 on the authors' zeta = 0 sets, or any table on another scene does not
+        replace the JAX one on the paper's sets and scene (``compare``, ``compare-jax-mujoco``,
+        ``compare-flat``, ``compare-mesh=authors-attachment=authors``, ...)."""
+        name = table
+        if table == "compare":
+            backends = list(self.args.backend)
+            name = table if backends == ["jax"] else f"{table}-{'-'.join(backends)}"
+            name = name if self.args.ac_sets == "paper" else f"{name}-flat"
+        return "-".join([name, *Run.scene_args(self)])
 
     def write_report(self, path: str | Path) -> Path:
         from mjx_dlo.evaluate import report
@@ -382,9 +399,9 @@ def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[s
     from mjx_dlo import artifacts
 
     if args.outputs:
-        scene_args = [f"{k}={v}" for k, v, default in (("mesh", args.mesh, "paper"),
-                                                          ("attachment", args.attachment, "top")) if v != default]
-        train_args = [*scene_args, *shlex.split(args.train_args)]
+        from mjx_dlo.sim.scene import variant_args
+
+        train_args = [*variant_args(args.mesh, args.attachment), *shlex.split(args.train_args)]
         try:
             paths = runs_lib.locate(slots, given, args.outputs, train_args)
         except runs_lib.MissingRun as e:

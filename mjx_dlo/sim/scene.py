@@ -62,6 +62,13 @@ ATTACHMENTS = ("top", "authors")
 FINGER_ANCHORS = ((0.025, -0.01), (0.025, 0.01))
 
 
+def variant_args(mesh: str = "paper", attachment: str = "top") -> list[str]:
+    """The ``train.py`` overrides that select a scene: those of ``mesh`` and ``attachment`` that are not the
+    default scene's (``["mesh=authors", "attachment=authors"]``; empty on the default scene)."""
+    return [f"{k}={v}" for k, v, default in (("mesh", mesh, "paper"), ("attachment", attachment, "top"))
+            if v != default]
+
+
 def mesh_overrides(mesh: str, length: float = 1.03) -> dict[str, int]:
     """The scene overrides (``section_nodes``, ``layers``) of ``mesh``: a name of :data:`MESHES` (its layers set
     by the bar's ``length``, m) or ``NxL`` (N nodes along each side of the section, L layers).
