@@ -1,18 +1,29 @@
-"""The shipped artifacts (mjx_dlo/pretrained: agents, goal sets, manifest): what ships verifies, and a corrupt
-file, another scene or another simulator version is a clear error that says how to rebuild."""
+"""The shipped artifacts (mjx_dlo/pretrained: agents, goal sets, manifest; artifacts/<scene>: those of other
+scenes): what ships verifies, and a corrupt file, another scene or another simulator version is a clear error
+that says how to rebuild."""
 
 from __future__ import annotations
 
+import csv
 import json
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mjx_dlo import artifacts
+from mjx_dlo import artifacts, sim
 from mjx_dlo.envs import goals
 from mjx_dlo.evaluate import cli, runs
 from mjx_dlo.version import SIM_VERSION
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: The artifact folders of other scenes that ship in the repository: folder -> sim.load keyword arguments.
+SCENES = {ROOT / "artifacts" / "authors": {"mesh": "authors", "attachment": "authors"}}
 
 
 @pytest.fixture()
@@ -81,3 +92,42 @@ def test_other_scene_or_simulator_version_is_a_clear_error(copy, model):
     (copy / artifacts.MANIFEST).write_text(json.dumps(man))
     with pytest.raises(artifacts.ArtifactError, match="no shipped agent"):
         artifacts.agent("position:dtw", 0, copy)
+
+
+
+@pytest.mark.parametrize("root", list(SCENES), ids=lambda p: p.name)
+def test_other_scene_artifacts_verify(root, model, tmp_path):
+    """``artifacts/authors``: the goal sets and agents trained on the authors' mesh and grasp verify against
+    that scene only; its goal sets are used from the folder, and ``eval.py`` evaluates its agents on that scene
+    and refuses them on the default one."""
+    scene = sim.load(**SCENES[root])
+    man = artifacts.verify(root, scene_hash=scene.scene_hash)
+    assert man["scene_args"] == [f"{k}={v}" for k, v in SCENES[root].items()]
+    with pytest.raises(artifacts.ArtifactError, match="made on scene"):
+        artifacts.verify(root, scene_hash=model.scene_hash)
+    for name in goals.SETS:
+        n = goals.VAL_N_PER_ZETA if name == "val" else 125
+        assert len(goals.load(goals.set_path(name, scene, 0, n, "paths", root / "goals"), scene)) == 8 * n
+    slots = artifacts.shipped_slots(root)
+    assert {"orientation", "position:max"} <= set(slots), slots
+    for slot in slots:
+        for seed in artifacts.shipped_seeds(slot, root):
+            policy = runs.load(slot, artifacts.agent(slot, seed, root, scene_hash=scene.scene_hash)).policy
+            assert {k: policy.meta["config"][k] for k in SCENES[root]} == SCENES[root]
+            assert policy(np.zeros(policy.obs_size)).shape == (policy.action_size,)
+    cache = tmp_path / "cache"
+    argv = ["--compare", "multiac6", "--artifacts", str(root), "--sets", "seen", "--goals-per-set", "4",
+            "--seeds", "0", "--no-pictures", "--no-progress", "--out", str(tmp_path / "eval")]
+    scene_argv = [a for k, v in SCENES[root].items() for a in (f"--{k}", v)]
+    env = {**os.environ, "MJX_DLO_CACHE": str(cache)}
+    r = subprocess.run([sys.executable, "eval.py", *argv], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 2 and "made on scene" in r.stderr, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "eval.py", *argv, *scene_argv], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=1200)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not (cache / "goals").exists()  # the folder's goal sets were used
+    rows = [x for x in csv.DictReader(open(tmp_path / "eval" / "compare.csv")) if x["source"] == "ours"]
+    assert {x["agent"] for x in rows} == {"multiac6"} and all(int(x["n"]) == 4 for x in rows), rows
+    title = (tmp_path / "eval" / "compare.md").read_text().splitlines()[0]
+    assert title.endswith("(" + ", ".join(f"{k}={v}" for k, v in SCENES[root].items()) + ")"), title
