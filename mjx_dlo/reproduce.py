@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import json
 import shlex
 import subprocess
 import sys
@@ -127,8 +128,6 @@ BOOKKEEPING = ("out", "resume", "progress", "tensorboard")
 def exported(job: Job, cfg: dict, root: Path, scene_hash: str) -> bool:
     """Whether ``root`` already ships the job's final agent, trained with the same config on the same scene
     (its run folder may be gone: a fresh clone of a repository holding the artifact folder)."""
-    import json
-
     rel = artifacts.agent_path(job.slot, job.seed, root).relative_to(root).as_posix()
     try:
         man = artifacts.verify(root, scene_hash=scene_hash, paths=[rel])
