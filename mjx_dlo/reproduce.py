@@ -384,6 +384,9 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_dlo.evaluate import cli
 
     eval_args = _available(EVAL_ARGS, set(args.agents))
+    if not eval_args:
+        print(f"no table needs only {' '.join(args.agents)}: train the rest of a table's agents to make it")
+        return 0
     eval_args += ["--artifacts", str(root), "--seeds", *map(str, args.seeds), "--n-per-zeta", str(args.n_per_zeta),
                   "--mesh", args.mesh, "--attachment", args.attachment]
     if goal_folder.resolve() != goals_lib.SHIPPED.resolve():

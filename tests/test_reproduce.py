@@ -120,3 +120,11 @@ def test_reproduce_on_another_scene_needs_its_own_artifact_folder(tmp_path, caps
     assert "mesh=authors" in capsys.readouterr().out
     assert reproduce.main(["--mesh", "coarse", "--root", str(tmp_path / "root"), "--dry-run"]) == 2
     assert "unknown mesh" in capsys.readouterr().err
+
+
+def test_a_subset_of_agents_makes_only_the_tables_it_completes():
+    """Table II needs AC3, AC6 and both MultiAC6 slots; Agent_o alone completes no table (Table III needs both
+    kinds), so the pipeline stops after exporting it instead of calling eval.py with nothing to do."""
+    table2 = reproduce._available(reproduce.EVAL_ARGS, {"ac3", "ac6", "position:max", "orientation"})
+    assert table2[0] == "--compare" and {"ac3", "ac6", "multiac6"} <= set(table2) and "--orientation" not in table2
+    assert reproduce._available(reproduce.EVAL_ARGS, {"orientation"}) == []
