@@ -56,6 +56,10 @@ ORDER = artifacts.SLOTS
 #: CPU seconds per 1,000 transitions on the 2-core dev machine (bar agents: the training loop of budget=fast,
 #: 0.96 M transitions in about 23 minutes with the machine otherwise idle; Agent_o: no bar physics).
 SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15}
+#: How much slower a bar agent trains on another mesh than on the default one, measured on the same machine
+#: (the ``seconds`` of each agent's ``metrics.csv``: the authors' mesh, worked tet by tet, took 2,250-3,120 s
+#: a bar agent against the default's 1,400-2,070 s). A mesh that is not listed has no measured rate.
+MESH_COST = {"paper": 1.0, "authors": 1.55}
 #: Expected seconds of the other steps (generating the seven goal sets; a validation point; the tables).
 GOALS_SECONDS, CURVE_POINT_SECONDS, TABLES_SECONDS = 150, 8, 900
 #: The eval.py tables made at the end.
@@ -141,19 +145,25 @@ def exported(job: Job, cfg: dict, root: Path, scene_hash: str) -> bool:
     return same and int(meta.get("steps", -1)) >= final
 
 
-def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int) -> tuple[str, float]:
-    """The plan's text and its expected CPU seconds on the 2-core dev machine."""
+def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
+         mesh: str = "paper") -> tuple[str, float | None]:
+    """The plan's text and its expected CPU seconds on the 2-core dev machine (None where a bar agent trains on
+    a mesh of no measured rate, :data:`MESH_COST`)."""
     lines, total = [], 0.0
+    cost = MESH_COST.get(str(mesh).strip().lower())
     if goal_sets_missing:
         lines.append(f"generate goal sets: {', '.join(goal_sets_missing)} (about {GOALS_SECONDS / 60:.0f} min)")
         total += GOALS_SECONDS
     for j in todo:
         t = transitions(cfgs[j])
-        s = SECONDS_PER_1K[j.mode] * t / 1000
-        total += s
-        lines.append(f"train {j.slot} seed {j.seed}: {t:,} transitions, about {s / 60:.0f} min "
-                     f"-> {j.folder}  ({shlex.join(j.command())})")
-    total += curves * CURVE_POINT_SECONDS + TABLES_SECONDS
+        factor = 1.0 if j.mode == "orientation" else cost  # Agent_o moves no bar
+        s = None if factor is None else SECONDS_PER_1K[j.mode] * factor * t / 1000
+        total = None if s is None or total is None else total + s
+        when = f"about {s / 60:.0f} min" if s is not None else f"no measured rate on mesh {mesh}"
+        lines.append(f"train {j.slot} seed {j.seed}: {t:,} transitions, {when} -> {j.folder}  "
+                     f"({shlex.join(j.command())})")
+    if total is not None:
+        total += curves * CURVE_POINT_SECONDS + TABLES_SECONDS
     lines.append(f"validation curves: {curves} checkpoints; export to the artifact folder; tables (eval.py)")
     return "\n".join(lines), total
 
@@ -335,10 +345,11 @@ def main(argv: list[str] | None = None) -> int:
     todo = [j for j in todo_all if not done(j, cfgs[j]) and j not in shipped]
     n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
     points = sum(int(c["episodes"]) // max(1, int(c["checkpoint_every"])) + 1 for c in cfgs.values())
-    text, seconds = plan(todo, cfgs, missing_goal_sets(goal_folder, model, args.n_per_zeta), points)
+    text, seconds = plan(todo, cfgs, missing_goal_sets(goal_folder, model, args.n_per_zeta), points, args.mesh)
     done_jobs = len(todo_all) - len(todo)
+    expected = f"about {seconds / 3600:.1f} h" if seconds is not None else f"unknown on mesh {args.mesh}"
     print(f"plan ({done_jobs} of {len(todo_all)} trainings already done; expected CPU time on a 2-core machine: "
-          f"about {seconds / 3600:.1f} h):\n{text}", flush=True)
+          f"{expected}):\n{text}", flush=True)
     if args.dry_run:
         if args.launcher != "none":
             for c in multirun_commands(todo, args.launcher, args.n_jobs):

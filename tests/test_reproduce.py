@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -117,7 +118,16 @@ def test_reproduce_on_another_scene_needs_its_own_artifact_folder(tmp_path, caps
     assert "pass --root" in capsys.readouterr().err
     assert reproduce.main([*scene, "--root", str(tmp_path / "root"), "--out", str(tmp_path / "out"),
                            "--dry-run"]) == 0
-    assert "mesh=authors" in capsys.readouterr().out
+    authors = capsys.readouterr().out
+    assert "mesh=authors" in authors
+    # the estimate follows the mesh's measured cost; a mesh of no measured rate says so instead of guessing
+    assert reproduce.main(["--agents", "ac3", "--seeds", "0", "--out", str(tmp_path / "out"), "--dry-run"]) == 0
+    minutes = [int(re.search(r"about (\d+) min ->", out).group(1)) for out in (authors, capsys.readouterr().out)]
+    assert minutes[0] == pytest.approx(minutes[1] * reproduce.MESH_COST["authors"], abs=1)
+    assert reproduce.main(["--mesh", "fine", "--agents", "ac3", "orientation", "--seeds", "0", "--root",
+                           str(tmp_path / "root"), "--out", str(tmp_path / "out"), "--dry-run"]) == 0
+    fine = capsys.readouterr().out
+    assert "no measured rate on mesh fine" in fine and "expected CPU time on a 2-core machine: unknown" in fine
     assert reproduce.main(["--mesh", "coarse", "--root", str(tmp_path / "root"), "--dry-run"]) == 2
     assert "unknown mesh" in capsys.readouterr().err
 
