@@ -32,6 +32,7 @@ import ctypes.util
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -315,10 +316,14 @@ def save_video(frames: npt.ArrayLike, path: str | Path, fps: float = 10) -> Path
         iio.imwrite(path, f, extension=".gif", duration=1000.0 / fps, loop=0)
         return path
     f = np.pad(f, ((0, 0), (0, f.shape[1] % 2), (0, f.shape[2] % 2), (0, 0)))
-    with iio2.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", macro_block_size=1,
-                         ffmpeg_log_level="error") as writer:
-        for frame in f:
-            writer.append_data(frame)
+    # imageio-ffmpeg starts ffmpeg by fork + exec: the child runs no Python, so JAX's warning that a fork of its
+    # threads may deadlock does not apply to it
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        with iio2.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", macro_block_size=1,
+                             ffmpeg_log_level="error") as writer:
+            for frame in f:
+                writer.append_data(frame)
     return path
 
 

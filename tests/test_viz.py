@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import imageio.v2 as iio2
@@ -146,7 +147,11 @@ def test_frame_strip_and_videos_are_written_and_readable(tmp_path):
     for k, i in enumerate(idx):
         np.testing.assert_array_equal(back[:, k * 66: k * 66 + 64], frames[i])
 
-    viz.save_video(frames, tmp_path / "v.mp4", fps=5)
+    jax.numpy.zeros(1).block_until_ready()  # JAX's threads are running, as in eval.py
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        viz.save_video(frames, tmp_path / "v.mp4", fps=5)
+    assert not [w for w in caught if "fork" in str(w.message)]  # ffmpeg's fork + exec is not JAX's deadlock
     with iio2.get_reader(tmp_path / "v.mp4", format="FFMPEG") as reader:
         assert reader.get_meta_data()["fps"] == pytest.approx(5)
         video = np.stack(list(reader.iter_data()))
