@@ -154,18 +154,20 @@ def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
     if goal_sets_missing:
         lines.append(f"generate goal sets: {', '.join(goal_sets_missing)} (about {GOALS_SECONDS / 60:.0f} min)")
         total += GOALS_SECONDS
+    known = True
     for j in todo:
         t = transitions(cfgs[j])
         factor = 1.0 if j.mode == "orientation" else cost  # Agent_o moves no bar
-        s = None if factor is None else SECONDS_PER_1K[j.mode] * factor * t / 1000
-        total = None if s is None or total is None else total + s
-        when = f"about {s / 60:.0f} min" if s is not None else f"no measured rate on mesh {mesh}"
+        if factor is None:
+            known, when = False, f"no measured rate on mesh {mesh}"
+        else:
+            s = SECONDS_PER_1K[j.mode] * factor * t / 1000
+            total, when = total + s, f"about {s / 60:.0f} min"
         lines.append(f"train {j.slot} seed {j.seed}: {t:,} transitions, {when} -> {j.folder}  "
                      f"({shlex.join(j.command())})")
-    if total is not None:
-        total += curves * CURVE_POINT_SECONDS + TABLES_SECONDS
+    total += curves * CURVE_POINT_SECONDS + TABLES_SECONDS
     lines.append(f"validation curves: {curves} checkpoints; export to the artifact folder; tables (eval.py)")
-    return "\n".join(lines), total
+    return "\n".join(lines), total if known else None
 
 
 def missing_goal_sets(folder: Path, model, n_per_zeta: int) -> list[str]:
