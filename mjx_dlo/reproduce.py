@@ -58,8 +58,13 @@ ORDER = artifacts.SLOTS
 SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15}
 #: How much slower a bar agent trains on another mesh than on the default one, measured on the same machine
 #: (the ``seconds`` of each agent's ``metrics.csv``: the authors' mesh, worked tet by tet, took 2,250-3,120 s
-#: a bar agent against the default's 1,400-2,070 s). A mesh that is not listed has no measured rate.
-MESH_COST = {"paper": 1.0, "authors": 1.55}
+#: a bar agent against the default's 1,400-2,070 s; ``fine``: the first 20 vector steps of Agent_p, 240
+#: environments, took 703.8 s against the default's 4.8 s). A mesh that is not listed has no measured rate.
+MESH_COST = {"paper": 1.0, "authors": 1.55, "fine": 146.0}
+#: The same for the steps that only simulate (goal sets, validation curves, the tables), from the seconds to
+#: generate the ``seen`` set: 63 s on the default mesh and 61 s on the authors', compiling included (about 35 s);
+#: about 2,800 s on ``fine``, about 200 s of it compiling.
+SIM_COST = {"paper": 1.0, "authors": 1.0, "fine": 90.0}
 #: Expected seconds of the other steps (generating the seven goal sets; a validation point; the tables).
 GOALS_SECONDS, CURVE_POINT_SECONDS, TABLES_SECONDS = 150, 8, 900
 #: The eval.py tables made at the end.
@@ -147,14 +152,16 @@ def exported(job: Job, cfg: dict, root: Path, scene_hash: str) -> bool:
 
 def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
          mesh: str = "paper") -> tuple[str, float | None]:
-    """The plan's text and its expected CPU seconds on the 2-core dev machine (None where a bar agent trains on
-    a mesh of no measured rate, :data:`MESH_COST`)."""
+    """The plan's text and its expected CPU seconds on the 2-core dev machine (None on a mesh of no measured
+    rate, :data:`MESH_COST` and :data:`SIM_COST`)."""
     lines, total = [], 0.0
-    cost = MESH_COST.get(str(mesh).strip().lower())
+    key = str(mesh).strip().lower()
+    cost, sim_cost = MESH_COST.get(key), SIM_COST.get(key)
+    known = sim_cost is not None
     if goal_sets_missing:
-        lines.append(f"generate goal sets: {', '.join(goal_sets_missing)} (about {GOALS_SECONDS / 60:.0f} min)")
-        total += GOALS_SECONDS
-    known = True
+        when = _about(GOALS_SECONDS * sim_cost) if known else f"no measured rate on mesh {mesh}"
+        lines.append(f"generate goal sets: {', '.join(goal_sets_missing)} ({when})")
+        total += GOALS_SECONDS * (sim_cost or 0.0)
     for j in todo:
         t = transitions(cfgs[j])
         factor = 1.0 if j.mode == "orientation" else cost  # Agent_o moves no bar
@@ -162,12 +169,17 @@ def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
             known, when = False, f"no measured rate on mesh {mesh}"
         else:
             s = SECONDS_PER_1K[j.mode] * factor * t / 1000
-            total, when = total + s, f"about {s / 60:.0f} min"
+            total, when = total + s, _about(s)
         lines.append(f"train {j.slot} seed {j.seed}: {t:,} transitions, {when} -> {j.folder}  "
                      f"({shlex.join(j.command())})")
-    total += curves * CURVE_POINT_SECONDS + TABLES_SECONDS
+    total += (curves * CURVE_POINT_SECONDS + TABLES_SECONDS) * (sim_cost or 0.0)
     lines.append(f"validation curves: {curves} checkpoints; export to the artifact folder; tables (eval.py)")
     return "\n".join(lines), total if known else None
+
+
+def _about(seconds: float) -> str:
+    """A duration for the plan: minutes up to 2 h, hours beyond."""
+    return f"about {seconds / 60:.0f} min" if seconds < 7200 else f"about {seconds / 3600:.0f} h"
 
 
 def missing_goal_sets(folder: Path, model, n_per_zeta: int) -> list[str]:
