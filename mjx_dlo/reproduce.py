@@ -157,16 +157,16 @@ def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
     lines, total = [], 0.0
     key = str(mesh).strip().lower()
     cost, sim_cost = MESH_COST.get(key), SIM_COST.get(key)
-    known = sim_cost is not None
+    known, unmeasured = sim_cost is not None, f"no measured rate on mesh {mesh}"
     if goal_sets_missing:
-        when = _about(GOALS_SECONDS * sim_cost) if known else f"no measured rate on mesh {mesh}"
+        when = _about(GOALS_SECONDS * sim_cost) if known else unmeasured
         lines.append(f"generate goal sets: {', '.join(goal_sets_missing)} ({when})")
         total += GOALS_SECONDS * (sim_cost or 0.0)
     for j in todo:
         t = transitions(cfgs[j])
         factor = 1.0 if j.mode == "orientation" else cost  # Agent_o moves no bar
         if factor is None:
-            known, when = False, f"no measured rate on mesh {mesh}"
+            known, when = False, unmeasured
         else:
             s = SECONDS_PER_1K[j.mode] * factor * t / 1000
             total, when = total + s, _about(s)
