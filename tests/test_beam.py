@@ -60,7 +60,7 @@ def test_mesh_names():
     grid = {"end_centres": False}
     assert scene.mesh_overrides("paper") == {"section_nodes": 2, "layers": 17, **grid}
     assert scene.mesh_overrides("fine") == {"section_nodes": 4, "layers": 65, **grid}
-    assert scene.mesh_overrides("converged") == {"section_nodes": 12, "layers": 193, **grid}
+    assert scene.mesh_overrides("converged") == {"section_nodes": 13, "layers": 193, **grid}
     assert scene.mesh_overrides("FINE", length=0.515) == {"section_nodes": 4, "layers": 33, **grid}
     assert scene.mesh_overrides("3x33") == {"section_nodes": 3, "layers": 33, **grid}
     assert scene.mesh_overrides("authors") == {"section_nodes": 2, "layers": 17, "end_centres": True}
@@ -74,11 +74,11 @@ def test_mesh_names():
 
 
 def test_the_converged_bar_bends_and_buckles_as_beam_theory_says():
-    """``sim.load(mesh="converged")`` (12 x 12 x 193 nodes, 28,000 vertices, worked tet by tet): its lateral
+    """``sim.load(mesh="converged")`` (13 x 13 x 193 nodes, 32,617 vertices, worked tet by tet): its lateral
     stiffness within 5 % of 12 E I / L^3 (still above it: linear tetrahedra converge from the stiff side), its
     linearised buckling load and onset within 10 % of Euler's, and its axial stiffness E A / L within 1 %."""
     model = scene.load(mesh="converged")
-    assert model.flex.tetwise and model.flex.x0.shape[0] == 144 * 193
+    assert model.flex.tetwise and model.flex.x0.shape[0] == 169 * 193
     th = beam.theory(model)
     k = beam.stiffness(model)
     assert 1.0 < k["lateral"] / th.lateral < 1.05, k
@@ -86,6 +86,18 @@ def test_the_converged_bar_bends_and_buckles_as_beam_theory_says():
     onset = beam.linear_buckling(model)
     assert onset["load"] / th.euler_load == pytest.approx(1.0, abs=0.10), onset
     assert onset["drop"] / th.euler_drop == pytest.approx(1.0, abs=0.10), onset
+
+
+def test_the_converged_bar_takes_the_authors_grasp():
+    """An odd number of nodes across gives the converged bar a top centre node, so ``attachment="authors"`` holds
+    it as on the authors' mesh: the top centre node and the two +x top corners, the rest of the top layer free."""
+    model = scene.load(mesh="converged", attachment="authors")
+    fm = model.flex
+    held = np.asarray(fm.x0)[list(fm.held_ids)]
+    axis = np.array([*scene.BAR_AXIS_XY, scene.BAR_TOP_Z])
+    np.testing.assert_allclose(held - axis, [[0.0, 0.0, 0.0], [0.025, -0.025, 0.0], [0.025, 0.025, 0.0]], atol=1e-9)
+    assert fm.masked and fm.tetwise and len(fm.pinned_ids) == 169
+    assert model.scene_hash != scene.load(mesh="converged").scene_hash
 
 
 def test_settled_features_at_the_bending_poses(coarse):

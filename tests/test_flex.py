@@ -101,19 +101,21 @@ def random_state(fm: flex.FlexModel, rng: np.random.Generator, dx: float = 0.01,
     return x, v
 
 
-@pytest.fixture(scope="module", params=["paper", "5x9", "authors"])
+@pytest.fixture(scope="module", params=["paper", "5x9", "authors", "5x9-authors"])
 def any_mesh(request, model):
     """The default scene, one whose 5 x 5 section the engine handles tet by tet (``FlexModel.tetwise``, blocks
-    above ``UNROLL_MAX_BLOCK`` factorised by LAPACK), and the authors' mesh and attachment (centre nodes outside
-    the layers; the top layer partly held, ``FlexModel.masked``)."""
+    above ``UNROLL_MAX_BLOCK`` factorised by LAPACK), the authors' mesh and attachment (centre nodes outside
+    the layers; the top layer partly held, ``FlexModel.masked``), and the authors' attachment on the 5 x 5
+    section (masked and LAPACK-factorised blocks together: the converged bar's path with that grasp)."""
     if request.param == "paper":
         return model
     if request.param == "authors":
         m = scene.load(mesh="authors", attachment="authors")
         assert m.flex.tetwise and m.flex.masked and m.flex.x0.shape[0] > m.flex.n_layers * m.flex.n_per
         return m
-    m = scene.load(mesh=request.param)
-    assert m.flex.tetwise and m.flex.block > flex.UNROLL_MAX_BLOCK
+    mesh, _, attachment = request.param.partition("-")
+    m = scene.load(mesh=mesh, attachment=attachment or "top")
+    assert m.flex.tetwise and m.flex.block > flex.UNROLL_MAX_BLOCK and m.flex.masked == bool(attachment)
     return m
 
 

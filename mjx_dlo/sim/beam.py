@@ -313,26 +313,31 @@ def ladder_table(meshes=LADDER, onset: bool = True, features: bool = False, prog
 
 
 def convergence_plot(rows: list[dict], path) -> None:
-    """Log-log plot of each mesh's excess over beam theory (lateral stiffness, linearised buckling load) against
-    the elements across the section, with second-order convergence from the coarsest mesh and the 5 % / 10 %
-    targets; ``rows`` from :func:`ladder_table`."""
+    """Log-log plot of each mesh's distance from beam theory (lateral stiffness, linearised buckling load; a hollow
+    marker where the mesh is below theory) against the elements across the section, with second-order
+    convergence from the coarsest mesh and the 5 % / 10 % targets; ``rows`` from :func:`ladder_table`."""
     from matplotlib.figure import Figure
 
     across = np.array([int(r["mesh"].split("x")[0]) - 1 for r in rows], float)
     fig = Figure(figsize=(5.5, 3.8))
     ax = fig.subplots()
-    n = np.linspace(1.0, 12.0, 50)
+    n = np.linspace(1.0, across.max() + 1.0, 50)
     for key, label, target in (("lateral / 12EI/L^3", "lateral stiffness / 12 EI/L^3 - 1", 0.05),
                                ("onset load / Euler", "buckling load / Euler - 1", 0.10)):
         if key not in rows[0]:
             continue
         excess = np.array([r[key] for r in rows]) - 1.0
-        (line,) = ax.loglog(across, excess, "o-", label=label)
-        ax.loglog(n, excess[0] * (across[0] / n) ** 2, ":", color=line.get_color(), lw=1)
-        ax.axhline(target, color=line.get_color(), lw=0.8, ls="--")
+        (line,) = ax.loglog(across, np.abs(excess), "-", label=label)
+        colour = line.get_color()
+        below = excess < 0
+        ax.loglog(across[~below], excess[~below], "o", color=colour)
+        ax.loglog(across[below], -excess[below], "o", mfc="none", color=colour)
+        ax.loglog(n, abs(excess[0]) * (across[0] / n) ** 2, ":", color=colour, lw=1)
+        ax.axhline(target, color=colour, lw=0.8, ls="--")
     ax.set_xlabel("linear tetrahedra across the section (layers refined too)")
-    ax.set_ylabel("excess over beam theory")
-    ax.set_title("The bar against beam theory (dotted: second order from the coarsest mesh)", fontsize=10)
+    ax.set_ylabel("|mesh / beam theory - 1|")
+    ax.set_title("The bar against beam theory\n(dotted: second order from the coarsest mesh; hollow: below theory)",
+                 fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

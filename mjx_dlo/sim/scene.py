@@ -45,11 +45,12 @@ PAPER_SPACING = 0.064375
 
 #: The named meshes of ``load(mesh=...)``: (nodes along each side of the section, layers per paper layer gap).
 #: ``paper``: one linear tetrahedron across, 6.4 cm layers (the paper's resolution, the default); ``fine``: three
-#: tetrahedra across and 1.6 cm layers, elements near cubes; ``converged``: eleven across and 5.4 mm layers, the
-#: bar that bends and buckles as beam theory says (within 5 % and 1 %; ``python -m mjx_dlo.sim.beam`` measures
-#: each against beam theory), worked tet by tet (:attr:`mjx_dlo.sim.flex.FlexModel.tetwise`); ``authors``: the
+#: tetrahedra across and 1.6 cm layers, elements near cubes; ``converged``: twelve across and 5.4 mm layers, the
+#: bar that bends and buckles as beam theory says (``python -m mjx_dlo.sim.beam`` measures each against beam
+#: theory), worked tet by tet (:attr:`mjx_dlo.sim.flex.FlexModel.tetwise`), an odd number of nodes across so that
+#: it has a top centre node and takes either grasp (:data:`ATTACHMENTS`); ``authors``: the
 #: paper's grid with a centre node on each end face, as the authors' ``frite.vtk`` (:func:`authors_mesh`).
-MESHES = {"paper": (2, 1), "fine": (4, 4), "converged": (12, 12), "authors": (2, 1)}
+MESHES = {"paper": (2, 1), "fine": (4, 4), "converged": (13, 12), "authors": (2, 1)}
 
 #: How the gripper holds the bar (``load(attachment=...)``): ``top``: its whole top layer (and the top centre
 #: node of the authors' mesh); ``authors``: as the authors' PyBullet scene, the top centre node and the two top
@@ -138,8 +139,8 @@ class SceneParams:
         if p.end_centres and p.section_nodes != 2:
             raise ValueError("the authors' mesh (end_centres) has one element across: section_nodes must be 2")
         if p.attachment == "authors" and not (p.end_centres or p.section_nodes % 2):
-            raise ValueError("attachment='authors' holds the top centre node: use mesh='authors' or an odd "
-                             f"section_nodes (got {p.section_nodes})")
+            raise ValueError("attachment='authors' holds the top centre node: use mesh='authors', mesh='converged' "
+                             f"or an odd section_nodes (got {p.section_nodes})")
         return p
 
 
