@@ -14,9 +14,11 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
     python -m benchmarks.ab --mesh 3x33 --batch 64 --timesteps 0.5 --rounds 3   # another mesh of the bar
     python -m benchmarks.ab --mesh authors --attachment authors     # the authors' mesh and grasp
+    python -m benchmarks.ab --mesh converged --batch 4 --mujoco-envs 0 --rounds 1   # JAX alone, no ratio
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
-the other within each round, and gets its own ratio.
+the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio),
+for a mesh whose free MuJoCo C scene does not fit in memory (the converged bar's).
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
         states[name] = jax.block_until_ready(moves[name](state, put(walk[0]), quat))  # compiles; untimed
         compile_s[name] = time.perf_counter() - t0
 
-    refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads) for h in timesteps}
+    refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads) for h in timesteps} if mujoco_envs else {}
     mj_walk = commands(mujoco_envs, rounds * steps + 1)
     mj_quat = np.broadcast_to(DOWN, (mujoco_envs, 4))
     mj_states = {}
@@ -112,7 +114,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
             for k in ks:
                 mj_states[h] = ref.move_tcp_batch(mj_states[h], mj_walk[k], mj_quat)
             rates[f"mujoco C h={h:g} s"] = mujoco_envs * steps / (time.perf_counter() - t0)
-        best = max(rates.values())
+        best = max(rates.values(), default=float("nan"))
         row = {"round": r + 1, **rates}
         for name, move in moves.items():
             iters = []
@@ -147,10 +149,17 @@ def table(res: dict) -> str:
         cells = [f"{row[e]:.1f}" for e in engines]
         for n in names:
             j = row[f"jax {n}"]
-            cells += [f"{j['rate']:.1f}", f"{j['ratio']:.1f}", f"{j['newton_iters_mean']:.2f}"]
+            ratio = "-" if np.isnan(j["ratio"]) else f"{j['ratio']:.1f}"
+            rate = f"{j['rate']:.1f}" if j["rate"] >= 10 else f"{j['rate']:.3g}"
+            cells += [rate, ratio, f"{j['newton_iters_mean']:.2f}"]
         lines.append(f"| {row['round']} | {' | '.join(cells)} | {100 * row['steal']:.0f}% |")
     lines.append("")
     for n, r in res["ratios"].items():
+        if not engines:
+            rates = [row[f"jax {n}"]["rate"] for row in res["rounds"]]
+            lines.append(f"JAX {n} alone on the {res['mesh']} mesh ({res['attachment']} attachment): median "
+                         f"{np.median(rates):.3g} control steps/s over {len(rates)} rounds (no MuJoCo C)")
+            continue
         lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C on the {res['mesh']} "
                      f"mesh ({res['attachment']} attachment), per round: median "
                      f"{r['ratio_median']:.1f}x (range {r['ratio_min']:.1f}-{r['ratio_max']:.1f}x over "
@@ -167,7 +176,7 @@ def main() -> None:
                     help="MuJoCo C timesteps, s (the fastest of them in each round sets its ratio)")
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--steps", type=int, default=STEPS_PER_ROUND, help="control steps per engine and round")
-    ap.add_argument("--mujoco-envs", type=int, default=16)
+    ap.add_argument("--mujoco-envs", type=int, default=16, help="MuJoCo C environments (0: the JAX engine alone)")
     ap.add_argument("--settle", nargs="+", default=["default"], choices=SETTLES,
                     help="named option sets of the JAX engine (benchmarks.common.settles), each with its ratio")
     ap.add_argument("--mesh", default="2x17", type=check_mesh,
@@ -177,8 +186,8 @@ def main() -> None:
                     help="how the gripper holds the bar: top (default) or authors (mjx_dlo.sim.scene.ATTACHMENTS)")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
-    if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1:
-        raise SystemExit("--rounds, --steps, --batch and --devices must be positive")
+    if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1 or args.mujoco_envs < 0:
+        raise SystemExit("--rounds, --steps, --batch and --devices must be positive, --mujoco-envs at least 0")
     if args.batch % args.devices:
         raise SystemExit(f"--batch {args.batch} does not split evenly over {args.devices} devices")
     if args.devices > 1:  # before JAX starts: one host device per thread
