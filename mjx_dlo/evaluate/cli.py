@@ -21,6 +21,7 @@ EXAMPLES = """examples:
   python eval.py --orientation                             # Table III: Agent_o alone
   python eval.py --robustness                              # MultiAC6 on the paper's bar variants, zeta error
   python eval.py --compare multiac6 --backend jax mujoco   # MuJoCo's C engine stepping the bar
+  python eval.py --compare ac3 ac6 multiac6 --mesh 3x33 --transfer  # the default bar's agents on a finer bar
   python eval.py --compare multiac6 --runs position=outputs/position/RUN orientation=outputs/orientation/RUN
   python eval.py --compare multiac6 multiac6-oracle --goals-per-set 50 --report    # a quick look, into docs/RESULTS.md
 """
@@ -46,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
                                         "instead of the shipped agents")
     runs.add_argument("--seeds", nargs="+", type=int, help="shipped seeds to evaluate (default all)")
     runs.add_argument("--artifacts", help="folder of shipped agents (default the package's mjx_dlo/pretrained)")
+    runs.add_argument("--transfer", action="store_true",
+                      help="evaluate agents trained on another scene (by default the shipped agents of the default "
+                           "bar) on the --mesh / --attachment scene without retraining; goal sets are generated on "
+                           "the evaluated scene")
     runs.add_argument("--train-missing", action="store_true", help="train missing runs with python train.py first")
     runs.add_argument("--train-args", default="", help="extra train.py overrides for --train-missing, e.g. "
                                                        "'num_envs=64 episodes=20'")
@@ -73,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--mujoco-timestep", type=float, default=0.5, help="MuJoCo C engine timestep, s")
     how.add_argument("--mesh", default="paper",
                      help="the bar's mesh of the scene evaluated on (sim.load(mesh=...)): paper, fine, converged, "
-                          "authors, or NxL; the agents must have been trained on the same scene")
+                          "authors, or NxL; the agents must have been trained on the same scene (or pass --transfer)")
     how.add_argument("--attachment", default="top", help="how the gripper holds the bar: top or authors")
     how.add_argument("--batch", type=int, default=256, help="episodes per jitted call")
     how.add_argument("--chunk", type=int, default=64, help="bars settled at once within a batch (env.step_batch)")
@@ -159,6 +164,8 @@ class Run:
     def artifact_goals(self) -> Path | None:
         """The goal sets of an ``--artifacts`` folder (``<folder>/goals``), where it has them: they were made on
         its scene, as its agents were."""
+        if self.transferred():  # the folder's sets were made on its agents' scene, not on this one
+            return None
         folder = Path(self.args.artifacts) / "goals" if getattr(self.args, "artifacts", None) else None
         return folder if folder is not None and folder.is_dir() else None
 
@@ -185,6 +192,9 @@ class Run:
                         self.chained += list(eps.values())
         self.suite.release()
         notes = [self._subsample_note(self.suite)]
+        if self.transferred():
+            notes.append(f"Agents trained on {trained_scenes(self.trained)}, evaluated here without retraining; the "
+                         "goal sets generated on this scene.")
         if "mujoco" in self.opts:
             notes.append(f"mujoco: MuJoCo's C engine (timestep {self.args.mujoco_timestep:g} s, settled until the "
                          "fastest vertex moves slower than 1e-4 m/s) stepping the bar; policies trained on the JAX "
@@ -299,8 +309,12 @@ class Run:
         return text + f"; up to {self.args.steps} steps, break on done; success on the {crit}."
 
     def _emit(self, table, figure) -> None:
-        if Run.scene_args(self):  # every table and figure says which scene it was measured on
-            table.title = f"{table.title} ({', '.join(Run.scene_args(self))})"
+        scene = Run.scene_args(self)
+        if scene:  # every table and figure says which scene it was measured on, and the agents' scene
+            where = ", ".join(a for a in scene if a != "transfer") or "the default scene"
+            if self.transferred():
+                where += f"; agents trained on {trained_scenes(self.trained)}"
+            table.title = f"{table.title} ({where})"
         files = table.write(self.out, figure)
         self.tables.append(table)
         print("\n" + table.text(), flush=True)
@@ -355,10 +369,15 @@ class Run:
         return out
 
     def scene_args(self) -> list[str]:
-        """The scene options that differ from the default scene's (``["mesh=authors", ...]``; empty on it)."""
+        """The scene options that differ from the default scene's (``["mesh=authors", ...]``; empty on it), and
+        ``transfer`` where the agents were trained on another scene."""
         from mjx_dlo.sim.scene import variant_args
 
-        return variant_args(self.args.mesh, self.args.attachment)
+        return [*variant_args(self.args.mesh, self.args.attachment), *(["transfer"] * self.transferred())]
+
+    def transferred(self) -> bool:
+        """Whether the agents were trained on another scene than the one evaluated (``--transfer``)."""
+        return bool(getattr(self.args, "transfer", False))
 
     def section_name(self, table: str) -> str:
         """The report section a table goes to: one per table, engine set and scene, so that a comparison on
@@ -398,6 +417,8 @@ def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[s
     """
     from mjx_dlo import artifacts
 
+    if args.transfer:  # agents of another scene: checked for integrity, not against the scene evaluated
+        scene_hash = None
     if args.outputs:
         from mjx_dlo.sim.scene import variant_args
 
@@ -425,6 +446,24 @@ def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[s
     return out
 
 
+def trained_scenes(trained: dict[str, dict]) -> str:
+    """The scenes the loaded agents were trained on, as ``sim.load`` options (``mesh=authors, attachment=authors``;
+    ``the default scene``), for the titles of a ``--transfer`` evaluation."""
+    from mjx_dlo.sim.scene import variant_args
+
+    scenes = {", ".join(variant_args(c.get("mesh", "paper"), c.get("attachment", "top"))) or "the default scene"
+              for c in (t.config for by_seed in trained.values() for t in by_seed.values())}
+    return " / ".join(sorted(scenes))
+
+
+def check_transfer(trained: dict[str, dict], scene_hash: str) -> None:
+    """``--transfer`` with every agent trained on the evaluated scene has nothing to transfer (ValueError)."""
+    hashes = {t.policy.meta.get("sim", {}).get("scene_hash") for by_seed in trained.values() for t in by_seed.values()}
+    if hashes == {scene_hash}:
+        raise ValueError("--transfer: every agent was trained on the scene evaluated; pass another --mesh / "
+                         "--attachment, or drop --transfer")
+
+
 def seed_sets(trained: dict[str, dict], slots) -> list[dict]:
     """One {slot: Trained} per seed that every slot of ``slots`` has (a run given by path joins every seed)."""
     seeded = [set(trained[s]) for s in slots if None not in trained[s]]
@@ -450,6 +489,8 @@ def main(argv: list[str] | None = None) -> int:
         given = runs_lib.parse_runs(args.runs)
         model = sim.load(mesh=args.mesh, attachment=args.attachment)
         trained = load_trained(args, slots, given, model.scene_hash)
+        if args.transfer:
+            check_transfer(trained, model.scene_hash)
     except (runs_lib.MissingRun, CheckpointError, artifacts.ArtifactError, FileNotFoundError, ValueError,
             RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
