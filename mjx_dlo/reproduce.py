@@ -39,7 +39,7 @@ import numpy as np
 
 from mjx_dlo import artifacts
 from mjx_dlo.envs import goals as goals_lib
-from mjx_dlo.sim.scene import variant_args
+from mjx_dlo.sim.scene import mesh_overrides, variant_args
 
 #: The agents of Tables I, II and III: slot -> train.py overrides.
 JOBS = {
@@ -56,15 +56,17 @@ ORDER = artifacts.SLOTS
 #: CPU seconds per 1,000 transitions on the 2-core dev machine (bar agents: the training loop of budget=fast,
 #: 0.96 M transitions in about 23 minutes with the machine otherwise idle; Agent_o: no bar physics).
 SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15}
-#: How much slower a bar agent trains on another mesh than on the default one, measured on the same machine
-#: (the ``seconds`` of each agent's ``metrics.csv``: the authors' mesh, worked tet by tet, took 2,250-3,120 s
-#: a bar agent against the default's 1,400-2,070 s; ``fine``: the first 20 vector steps of Agent_p, 240
-#: environments, took 703.8 s against the default's 4.8 s). A mesh that is not listed has no measured rate.
-MESH_COST = {"paper": 1.0, "authors": 1.55, "fine": 146.0}
+#: How much slower a bar agent trains on another mesh than on the default one, measured on the same machine,
+#: by :func:`mesh_key` (``2x17`` is ``paper``, ``4x65`` is ``fine``): the ``seconds`` of each agent's
+#: ``metrics.csv`` (the authors' mesh, worked tet by tet, took 2,250-3,120 s a bar agent against the default's
+#: 1,400-2,070 s), or the first 20 vector steps of Agent_p, 240 environments (``fine``: 703.8 s against the
+#: default's 4.8 s; ``3x33``: 57.2 s against 3.9 s, one after the other). A mesh that is not listed has no
+#: measured rate.
+MESH_COST = {"2x17": 1.0, "authors": 1.55, "3x33": 14.6, "4x65": 146.0}
 #: The same for the steps that only simulate (goal sets, validation curves, the tables), from the seconds to
 #: generate the ``seen`` set: 63 s on the default mesh and 61 s on the authors', compiling included (about 35 s);
-#: about 2,800 s on ``fine``, about 200 s of it compiling.
-SIM_COST = {"paper": 1.0, "authors": 1.0, "fine": 90.0}
+#: 212 s on ``3x33``; about 2,800 s on ``fine``, about 200 s of it compiling.
+SIM_COST = {"2x17": 1.0, "authors": 1.0, "3x33": 3.4, "4x65": 90.0}
 #: Expected seconds of the other steps (generating the seven goal sets; a validation point; the tables).
 GOALS_SECONDS, CURVE_POINT_SECONDS, TABLES_SECONDS = 150, 8, 900
 #: The eval.py tables made at the end.
@@ -150,12 +152,19 @@ def exported(job: Job, cfg: dict, root: Path, scene_hash: str) -> bool:
     return same and int(meta.get("steps", -1)) >= final
 
 
+def mesh_key(mesh: str) -> str:
+    """The key of ``mesh`` in :data:`MESH_COST` and :data:`SIM_COST`: ``authors``, or ``NxL`` of the mesh it
+    resolves to (``fine`` and ``4x65`` are the same bar, ``4x65``). Raises ValueError for an unknown mesh."""
+    o = mesh_overrides(mesh)
+    return "authors" if o["end_centres"] else f"{o['section_nodes']}x{o['layers']}"
+
+
 def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
          mesh: str = "paper") -> tuple[str, float | None]:
     """The plan's text and its expected CPU seconds on the 2-core dev machine (None on a mesh of no measured
     rate, :data:`MESH_COST` and :data:`SIM_COST`)."""
     lines, total = [], 0.0
-    key = str(mesh).strip().lower()
+    key = mesh_key(mesh)
     cost, sim_cost = MESH_COST.get(key), SIM_COST.get(key)
     known, unmeasured = sim_cost is not None, f"no measured rate on mesh {mesh}"
     if goal_sets_missing:

@@ -125,18 +125,23 @@ def test_runs_are_found_by_saved_config(tmp_path):
 # --------------------------------------------------------------------------- the CLI end to end
 
 
+def _tiny_goal_sets(model, folder: Path, rng) -> None:
+    """Test sets of 8 goals each on ``model``'s scene (random shapes near its bar at rest, one per orientation),
+    saved where the cache would keep generated ones (``n_per_zeta=1``, seed 0)."""
+    rest = np.asarray(sim.features(model, sim.init(model)))
+    for name in ("seen", "unseen", "large"):
+        pts = rest[None] + rng.normal(0.0, 0.03, (8, 4, 3))
+        goals.save(goals.set_path(name, model, 0, 1, "paths", folder), goals.goal_set(pts, workspace.ZETAS), model,
+                   {"test": True})
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, model):
     """Tiny goal sets (8 goals each: random shapes near the bar at rest, one per orientation) in a temporary
     cache, and tiny agents trained for a few steps: Agent_p (position) and the paper's stepped Agent_o."""
     root = tmp_path_factory.mktemp("eval")
     cache = root / "cache"
-    rng = np.random.default_rng(0)
-    rest = np.asarray(sim.features(model, sim.init(model)))
-    for name in ("seen", "unseen", "large"):
-        pts = rest[None] + rng.normal(0.0, 0.03, (8, 4, 3))
-        goals.save(goals.set_path(name, model, 0, 1, "paths", cache / "goals"), goals.goal_set(pts, workspace.ZETAS),
-                   model, {"test": True})
+    _tiny_goal_sets(model, cache / "goals", np.random.default_rng(0))
     seen = goals.load(goals.set_path("seen", model, 0, 1, "paths", cache / "goals"), model)
     for mode, one_shot in (("orientation", False), ("orientation", True), ("position", False)):
         env = mjx_dlo.make(mode, goals=seen, model=model, episode_length=2, one_shot=one_shot)
@@ -292,6 +297,28 @@ def test_bad_input_gives_clear_errors(tiny, tmp_path, capsys):
     assert "trained with reward 'max'" in capsys.readouterr().err
 
 
+def test_transfer_evaluates_agents_of_another_scene(tiny, monkeypatch, capsys):
+    """Agents trained on the default bar are refused on another mesh unless ``--transfer`` is passed; with it they
+    run on that mesh's goal sets (made on its scene, not the training scene's), and every table and report section
+    says both scenes. ``--transfer`` on the training scene itself has nothing to transfer."""
+    monkeypatch.setenv("MJX_DLO_CACHE", str(tiny / "cache"))
+    other = sim.load(mesh="3x5")
+    _tiny_goal_sets(other, tiny / "cache" / "goals", np.random.default_rng(1))
+    argv = ["--compare", "multiac6*", "--outputs", str(tiny / "outputs"), "--goals-per-set", "1", "--n-per-zeta",
+            "1", "--steps", "2", "--no-progress", "--no-pictures"]
+    assert cli.main([*argv, "--mesh", "3x5"]) == 2
+    assert "trained on another scene" in capsys.readouterr().err
+    assert cli.main([*argv, "--transfer"]) == 2
+    assert "every agent was trained on the scene evaluated" in capsys.readouterr().err
+    out, report = tiny / "eval-transfer", tiny / "docs" / "TRANSFER.md"
+    assert cli.main([*argv, "--mesh", "3x5", "--transfer", "--out", str(out), "--report", str(report)]) == 0
+    table = (out / "compare.md").read_text()
+    assert "(mesh=3x5; agents trained on the default scene)" in table and "without retraining" in table
+    rows = [r for r in read_csv(out / "compare.csv") if r["source"] == "ours"]
+    assert {r["set"] for r in rows} == {"seen", "unseen", "large"} and all(r["n"] == "1" for r in rows)
+    assert "<!-- eval:compare-mesh=3x5-transfer -->" in report.read_text()
+
+
 def test_missing_checkpoint_names_the_training_command(tmp_path):
     """``python eval.py`` itself (a subprocess): no run -> exit 2 and the exact train.py commands."""
     r = subprocess.run([sys.executable, "eval.py", "--compare", "ac6", "multiac6", "--outputs", str(tmp_path)],
@@ -324,6 +351,9 @@ def test_report_sections_per_engine():
     assert cli.Run.section_name(authors, "compare") == "compare-mesh=authors-attachment=authors"
     assert cli.Run.section_name(authors, "claims") == "claims-mesh=authors-attachment=authors"
     assert cli.Run.section_name(run("jax", mesh="fine"), "rewards") == "rewards-mesh=fine"
+    moved = run("jax", mesh="3x33")
+    moved.args.transfer = True  # the default bar's agents on another mesh: not the section of agents trained there
+    assert cli.Run.section_name(moved, "compare") == "compare-mesh=3x33-transfer"
     # the claims judge the paper's protocol: a flat run leaves their section alone (it would call _emit)
     flat = run("jax", ac_sets="flat")
     flat.tables, flat.section_name = [SimpleNamespace(name="compare")], lambda t: cli.Run.section_name(flat, t)

@@ -123,15 +123,19 @@ def test_reproduce_on_another_scene_needs_its_own_artifact_folder(tmp_path, caps
     # the estimate follows the mesh's measured cost; a mesh of no measured rate says so instead of guessing
     assert reproduce.main(["--agents", "ac3", "--seeds", "0", "--out", str(tmp_path / "out"), "--dry-run"]) == 0
     minutes = [int(re.search(r"about (\d+) min ->", out).group(1)) for out in (authors, capsys.readouterr().out)]
-    assert minutes[0] == pytest.approx(minutes[1] * reproduce.MESH_COST["authors"], abs=1)
+    assert minutes[0] == pytest.approx(minutes[1] * reproduce.MESH_COST[reproduce.mesh_key("authors")], abs=1)
     assert reproduce.main(["--mesh", "fine", "--agents", "ac3", "--seeds", "0", "--root", str(tmp_path / "root"),
                            "--out", str(tmp_path / "out"), "--dry-run"]) == 0
     hours = int(re.search(r"about (\d+) h ->", capsys.readouterr().out).group(1))
-    assert hours == pytest.approx(minutes[1] * reproduce.MESH_COST["fine"] / 60, abs=1)
-    assert reproduce.main(["--mesh", "3x33", "--agents", "ac3", "orientation", "--seeds", "0", "--root",
+    assert hours == pytest.approx(minutes[1] * reproduce.MESH_COST[reproduce.mesh_key("fine")] / 60, abs=1)
+    # the same bar by its size plans the same
+    assert reproduce.main(["--mesh", "4x65", "--agents", "ac3", "--seeds", "0", "--root", str(tmp_path / "root"),
+                           "--out", str(tmp_path / "out"), "--dry-run"]) == 0
+    assert f"about {hours} h ->" in capsys.readouterr().out
+    assert reproduce.main(["--mesh", "5x9", "--agents", "ac3", "orientation", "--seeds", "0", "--root",
                            str(tmp_path / "root"), "--out", str(tmp_path / "out"), "--dry-run"]) == 0
     other = capsys.readouterr().out
-    assert "no measured rate on mesh 3x33" in other and "expected CPU time on a 2-core machine: unknown" in other
+    assert "no measured rate on mesh 5x9" in other and "expected CPU time on a 2-core machine: unknown" in other
     assert reproduce.main(["--mesh", "coarse", "--root", str(tmp_path / "root"), "--dry-run"]) == 2
     assert "unknown mesh" in capsys.readouterr().err
 

@@ -373,7 +373,7 @@ class Run:
         ``transfer`` where the agents were trained on another scene."""
         from mjx_dlo.sim.scene import variant_args
 
-        return [*variant_args(self.args.mesh, self.args.attachment), *(["transfer"] * self.transferred())]
+        return [*variant_args(self.args.mesh, self.args.attachment), *(["transfer"] * Run.transferred(self))]
 
     def transferred(self) -> bool:
         """Whether the agents were trained on another scene than the one evaluated (``--transfer``)."""
