@@ -422,7 +422,8 @@ def load_trained(args, slots: list[str], given: dict, scene_hash: str) -> dict[s
     if args.outputs:
         from mjx_dlo.sim.scene import variant_args
 
-        train_args = [*variant_args(args.mesh, args.attachment), *shlex.split(args.train_args)]
+        scene = [] if args.transfer else variant_args(args.mesh, args.attachment)  # --transfer: --train-args' scene
+        train_args = [*scene, *shlex.split(args.train_args)]
         try:
             paths = runs_lib.locate(slots, given, args.outputs, train_args)
         except runs_lib.MissingRun as e:
