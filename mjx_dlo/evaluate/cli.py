@@ -309,9 +309,12 @@ class Run:
         return text + f"; up to {self.args.steps} steps, break on done; success on the {crit}."
 
     def _emit(self, table, figure) -> None:
-        scene = Run.scene_args(self)
-        if scene:  # every table and figure says which scene it was measured on, and the agents' scene
-            where = ", ".join(a for a in scene if a != "transfer") or "the default scene"
+        from mjx_dlo.sim.scene import variant_args
+
+        scene = variant_args(self.args.mesh, self.args.attachment)
+        # every table and figure says which scene it was measured on, and the agents' scene where that is another
+        if scene or self.transferred():
+            where = ", ".join(scene) or "the default scene"
             if self.transferred():
                 where += f"; agents trained on {trained_scenes(self.trained)}"
             table.title = f"{table.title} ({where})"
