@@ -121,6 +121,24 @@ def write_manifest(root: Path, scene_hash: str, extra: dict | None = None) -> Pa
     return root / MANIFEST
 
 
+def seal(root: Path, mesh: str = "paper", attachment: str = "top") -> Path:
+    """Write the manifest of an artifact folder of scene ``sim.load(mesh=mesh, attachment=attachment)``
+    (:func:`write_manifest`, naming the scene's ``train.py`` overrides); returns its path.
+
+    Raises ArtifactError for a folder that does not exist, or for the package's own folder (:data:`ROOT`, the
+    default scene's: ``python -m mjx_dlo.reproduce`` writes its manifest); ValueError for an unknown scene."""
+    from mjx_dlo import sim
+    from mjx_dlo.sim.scene import variant_args
+
+    root = Path(root)
+    if not root.is_dir():
+        raise ArtifactError(f"no artifact folder at {root}")
+    if root.resolve() == ROOT.resolve():
+        raise ArtifactError(f"{ROOT} holds the default scene's artifacts; {REBUILD} writes its manifest")
+    model = sim.load(mesh=mesh, attachment=attachment)
+    return write_manifest(root, model.scene_hash, {"scene_args": variant_args(mesh, attachment)})
+
+
 def agent_path(slot: str, seed: int, root: Path = ROOT) -> Path:
     return Path(root) / "agents" / slot_dir(slot) / f"s{int(seed)}"
 
@@ -212,8 +230,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--root", default=str(ROOT), help=f"artifact folder (default {ROOT})")
     ap.add_argument("--curves", metavar="PNG", help="also plot the agents' validation success against transitions "
                                                     "(seeds as a band) into PNG")
+    ap.add_argument("--write-manifest", action="store_true",
+                    help="first record every file under --root (goal sets you generated, agents you exported) in "
+                         "its manifest, for the scene of --mesh / --attachment")
+    ap.add_argument("--mesh", default="paper", help="with --write-manifest: the scene's mesh (sim.load(mesh=...))")
+    ap.add_argument("--attachment", default="top", help="with --write-manifest: the scene's attachment")
     args = ap.parse_args(argv)
     root = Path(args.root)
+    if args.write_manifest:
+        try:
+            seal(root, args.mesh, args.attachment)
+        except (ArtifactError, ValueError) as e:
+            print(f"error: {e}")
+            return 2
     try:
         man = verify(root)
     except ArtifactError as e:

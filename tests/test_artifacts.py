@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mjx_dlo import artifacts, sim
-from mjx_dlo.envs import goals
+from mjx_dlo.envs import goals, workspace
 from mjx_dlo.evaluate import cli, runs
 from mjx_dlo.version import SIM_VERSION
 
@@ -24,6 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: The artifact folders of other scenes that ship in the repository: folder -> sim.load keyword arguments.
 SCENES = {ROOT / "artifacts" / "authors": {"mesh": "authors", "attachment": "authors"}}
+#: The goal-set folders of the transfer tables (docs/RESULTS.md: the default bar's agents on finer bars):
+#: folder -> (sim.load keyword arguments, {set: goals per orientation}).
+TRANSFER = {ROOT / "artifacts" / "3x33": ({"mesh": "3x33"}, {"seen": 50, "unseen": 50, "large": 50}),
+            ROOT / "artifacts" / "fine": ({"mesh": "fine"}, {"large": 8})}
 
 
 @pytest.fixture()
@@ -131,3 +135,45 @@ def test_other_scene_artifacts_verify(root, model, tmp_path):
     assert {x["agent"] for x in rows} == {"multiac6"} and all(int(x["n"]) == 4 for x in rows), rows
     title = (tmp_path / "eval" / "compare.md").read_text().splitlines()[0]
     assert title.endswith("(" + ", ".join(f"{k}={v}" for k, v in SCENES[root].items()) + ")"), title
+
+
+@pytest.mark.parametrize("root", list(TRANSFER), ids=lambda p: p.name)
+def test_transfer_goal_sets_verify(root, model):
+    """``artifacts/3x33`` and ``artifacts/fine``: the goal sets of the transfer tables verify against their scene
+    only, hold the sets those tables evaluate, and ``eval.py`` accepts them as ``--goal-folder`` on that scene
+    and refuses them on another (it would otherwise generate the other scene's sets into the folder)."""
+    kwargs, sets = TRANSFER[root]
+    scene = sim.load(**kwargs)
+    man = artifacts.verify(root, scene_hash=scene.scene_hash)
+    assert man["scene_args"] == [f"{k}={v}" for k, v in kwargs.items()]
+    for name, n in sets.items():
+        assert len(goals.load(goals.set_path(name, scene, 0, n, "paths", root / "goals"), scene)) == 8 * n
+    cli.check_goal_folder(root / "goals", scene.scene_hash)
+    with pytest.raises(artifacts.ArtifactError, match="made on scene"):
+        cli.check_goal_folder(root / "goals", model.scene_hash)
+
+
+def test_write_manifest_seals_a_folder_of_goal_sets(tmp_path, model, capsys):
+    """``python -m mjx_dlo.artifacts --root R --write-manifest --mesh M``: the folder verifies against scene M
+    afterwards, a file changed after it is reported corrupt (also by ``eval.py --goal-folder R/goals``), and
+    the package's own folder or a missing one is refused."""
+    other = sim.load(mesh="3x5")
+    root = tmp_path / "art"
+    rest = np.asarray(sim.features(other, sim.init(other)))
+    path = goals.set_path("seen", other, 0, 1, "paths", root / "goals")
+    goals.save(path, goals.goal_set(np.repeat(rest[None], 8, 0), workspace.ZETAS), other, {"test": True})
+    assert artifacts.main(["--root", str(root), "--write-manifest", "--mesh", "3x5"]) == 0
+    assert "1 files verified" in capsys.readouterr().out
+    man = artifacts.verify(root, scene_hash=other.scene_hash)
+    assert man["scene_args"] == ["mesh=3x5"] and list(man["files"]) == [f"goals/{path.name}"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    argv = ["--compare", "multiac6*", "--mesh", "3x5", "--transfer", "--goal-folder", str(root / "goals"),
+            "--no-progress"]
+    assert cli.main(argv) == 2
+    assert "is corrupt" in capsys.readouterr().err
+    assert artifacts.main(["--root", str(artifacts.ROOT), "--write-manifest"]) == 2
+    assert "reproduce writes its manifest" in capsys.readouterr().out
+    assert artifacts.main(["--root", str(tmp_path / "nope"), "--write-manifest"]) == 2
+    assert "no artifact folder" in capsys.readouterr().out

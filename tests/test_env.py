@@ -297,6 +297,21 @@ def test_generation_is_deterministic_and_offers_the_papers_procedure(model, goal
         goals.generate(model, "seen_flat", n_per_zeta=1, procedure="teleport")
 
 
+def test_generate_cli_makes_the_sets_of_another_scene(model, tmp_path, capsys):
+    """``python -m mjx_dlo.envs.goals generate --mesh M``: the set is made on that scene (its hash names the
+    file, and it loads there and not on the default scene); an unknown mesh is a usage error."""
+    other = sim.load(mesh="3x5")
+    goals.main(["generate", "seen_flat", "--n-per-zeta", "1", "--mesh", "3x5", "--out", str(tmp_path)])
+    path = goals.set_path("seen_flat", other, 0, 1, "paths", tmp_path)
+    assert str(path) in capsys.readouterr().out
+    assert len(goals.load(path, other)) == 8
+    with pytest.raises(ValueError, match="another scene"):
+        goals.load(path, model)
+    with pytest.raises(SystemExit) as exit_:
+        goals.main(["generate", "seen", "--mesh", "9q"])
+    assert exit_.value.code == 2 and "unknown mesh '9q'" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("mode", ["position", "ac6"])
 def test_eager_reset_and_step_compile_once(envs, mode):
     """env.reset / env.step called eagerly in a Python loop compile on the first call and reuse that program

@@ -11,8 +11,9 @@ Sets: ``seen`` (small goal boxes, the training set), ``unseen`` (medium), ``larg
 125 goals each; ``seen_flat``, ``unseen_flat``, ``large_flat``: the zeta = 0 sets of the authors' AC3 / AC6 protocol
 (1000 goals each); ``val``: the validation set (:data:`VAL_N_PER_ZETA` goals per orientation in the large
 boxes, disjoint from the test sets), on which recipes are chosen. The sets of the default scene ship with the
-package (:data:`SHIPPED`); ``python -m mjx_dlo.envs.goals generate`` makes them, and :func:`load_or_generate`
-makes any other set on first use into the cache folder (``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``).
+package (:data:`SHIPPED`); ``python -m mjx_dlo.envs.goals generate`` makes them (``--mesh`` / ``--attachment``:
+those of another scene), and :func:`load_or_generate` makes any other set on first use into the cache folder
+(``$MJX_DLO_CACHE`` or ``~/.cache/mjx_dlo``).
 """
 
 from __future__ import annotations
@@ -412,8 +413,14 @@ def main(argv: list[str] | None = None) -> None:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--procedure", choices=["paths", "sequential"], default="paths")
     g.add_argument("--out", help="folder for the files (default: $MJX_DLO_CACHE/goals)")
+    g.add_argument("--mesh", default="paper", help="the bar's mesh (sim.load(mesh=...)): paper, fine, converged, "
+                                                  "authors, or NxL")
+    g.add_argument("--attachment", default="top", help="how the gripper holds the bar: top or authors")
     args = ap.parse_args(argv)
-    model = sim.load()
+    try:
+        model = sim.load(mesh=args.mesh, attachment=args.attachment)
+    except ValueError as e:
+        ap.error(str(e))
     for name in args.sets:
         t0 = time.perf_counter()
         n = VAL_N_PER_ZETA if name == "val" and args.n_per_zeta == 125 else args.n_per_zeta

@@ -60,8 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--goals-per-set", type=int, metavar="N", help="evaluate N goals of each set (default all)")
     how.add_argument("--n-per-zeta", type=int, default=125, help="goals per orientation of generated sets (x 8)")
     how.add_argument("--goal-seed", type=int, default=0, help="seed of the generated goal sets")
-    how.add_argument("--goal-folder", help="goal-set cache folder (default the --artifacts folder's goals/, "
-                                           "else $MJX_DLO_CACHE/goals)")
+    how.add_argument("--goal-folder", help="goal-set folder (default the --artifacts folder's goals/, else "
+                                           "$MJX_DLO_CACHE/goals); one in an artifact folder, e.g. "
+                                           "artifacts/3x33/goals, is checked against its manifest")
     how.add_argument("--sets", nargs="+", choices=agents_lib.SET_NAMES, default=list(agents_lib.SET_NAMES))
     how.add_argument("--steps", type=int, default=30, help="control steps per test episode (the paper: 30)")
     how.add_argument("--deltas", nargs="+", type=float, default=[5.0, 3.0], help="success thresholds, cm")
@@ -150,7 +151,7 @@ class Run:
         self.notes: list[str] = []
         self.chained: list = []
         self.model = model if model is not None else sim.load()
-        self.suite = self._suite(self.model, args.n_per_zeta, args.sets, args.goal_folder or self.artifact_goals())
+        self.suite = self._suite(self.model, args.n_per_zeta, args.sets, args.goal_folder or artifact_goals(args))
         self.opts = {b: agents_lib.Options(steps=args.steps, stop=min(args.deltas) / 100.0, backend=b,
                                            mujoco_timestep=args.mujoco_timestep, ac_sets=args.ac_sets,
                                            batch=args.batch, chunk=args.chunk, progress=self.progress)
@@ -160,14 +161,6 @@ class Run:
         a = self.args
         return agents_lib.Suite(model, n_per_zeta=n_per_zeta, goals_per_set=a.goals_per_set, seed=a.goal_seed,
                                 folder=folder or a.goal_folder, sets=sets, progress=self.progress)
-
-    def artifact_goals(self) -> Path | None:
-        """The goal sets of an ``--artifacts`` folder (``<folder>/goals``), where it has them: they were made on
-        its scene, as its agents were."""
-        if self.transferred():  # the folder's sets were made on its agents' scene, not on this one
-            return None
-        folder = Path(self.args.artifacts) / "goals" if getattr(self.args, "artifacts", None) else None
-        return folder if folder is not None and folder.is_dir() else None
 
     def log(self, msg: str) -> None:
         print(msg, flush=True)
@@ -301,8 +294,9 @@ class Run:
     def _subsample_note(self, suite, episodes: bool = True) -> str:
         _, index = suite.goals("zeta")
         n = {s: len(i) for s, i in index.items()}
+        where = "" if suite.folder is None else f", from {Path(suite.folder).as_posix()}"
         text = (f"Goals: {', '.join(f'{s} {k}' for s, k in n.items())} evaluated per set (of "
-                f"{8 * suite.n_per_zeta} generated, seed {suite.seed})")
+                f"{8 * suite.n_per_zeta} generated, seed {suite.seed}{where})")
         if not episodes:
             return text + "."
         crit = "max error (the paper)" if self.args.success == "max" else "agent's reward metric (the authors' code)"
@@ -468,6 +462,28 @@ def check_transfer(trained: dict[str, dict], scene_hash: str) -> None:
                          "--attachment, or drop --transfer")
 
 
+def artifact_goals(args) -> Path | None:
+    """The goal sets of an ``--artifacts`` folder (``<folder>/goals``), where it has them: they were made on its
+    scene, as its agents were (with ``--transfer``, on another scene than the one evaluated: None)."""
+    if getattr(args, "transfer", False):
+        return None
+    folder = Path(args.artifacts) / "goals" if getattr(args, "artifacts", None) else None
+    return folder if folder is not None and folder.is_dir() else None
+
+
+def check_goal_folder(folder: str | Path | None, scene_hash: str) -> None:
+    """The goal sets of an artifact folder (``<root>/goals`` beside a ``manifest.json``: ``--artifacts``' or a
+    ``--goal-folder`` such as ``artifacts/3x33/goals``) must match its checksums and be of the scene evaluated
+    (:func:`mjx_dlo.artifacts.verify`, ArtifactError); a plain cache folder is not checked."""
+    from mjx_dlo import artifacts
+
+    if folder is None:
+        return
+    folder = Path(folder)
+    if (folder.parent / artifacts.MANIFEST).is_file():
+        artifacts.verify(folder.parent, scene_hash=scene_hash, paths=[folder.name])
+
+
 def seed_sets(trained: dict[str, dict], slots) -> list[dict]:
     """One {slot: Trained} per seed that every slot of ``slots`` has (a run given by path joins every seed)."""
     seeded = [set(trained[s]) for s in slots if None not in trained[s]]
@@ -495,6 +511,7 @@ def main(argv: list[str] | None = None) -> int:
         trained = load_trained(args, slots, given, model.scene_hash)
         if args.transfer:
             check_transfer(trained, model.scene_hash)
+        check_goal_folder(args.goal_folder or artifact_goals(args), model.scene_hash)
     except (runs_lib.MissingRun, CheckpointError, artifacts.ArtifactError, FileNotFoundError, ValueError,
             RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
