@@ -172,7 +172,7 @@ class Run:
         results = {}
         # the pictures show one episode of the first of these agents evaluated on the JAX engine
         shown = next(a for a in (*agents_lib.AGENTS[2:], "ac6", "ac3") if a in self.args.compare)
-        for agent in self.args.compare:
+        for i, agent in enumerate(self.args.compare):
             for b, opts in self.opts.items():
                 for k, trained in enumerate(self.sets(agents_lib.NEEDS[agent])):
                     keep = agent == shown and b == "jax" and k == 0 and not self.args.no_pictures
@@ -183,7 +183,11 @@ class Run:
                         self._keep_picture(agent, eps)
                     if agent == "multiac6" and b == "jax":
                         self.chained += list(eps.values())
-        self.suite.release()
+            # free this agent's programs (thousands of memory mappings each on a fine bar: episodes.release)
+            # unless a later agent runs the same policies
+            later = {slot for a in self.args.compare[i + 1:] for slot in agents_lib.NEEDS[a]}
+            if not later & set(agents_lib.NEEDS[agent]):
+                self.suite.release()
         notes = [self._subsample_note(self.suite)]
         if self.transferred():
             notes.append(f"Agents trained on {trained_scenes(self.trained)}, evaluated here without retraining; the "
