@@ -18,6 +18,7 @@ from mjx_dlo import sim
 from mjx_dlo.ddpg import checkpoint as ckpt
 from mjx_dlo.ddpg import train as T
 from mjx_dlo.envs import goals, workspace
+from mjx_dlo.evaluate import agents as agents_lib
 from mjx_dlo.evaluate import cli, metrics, paper, robustness, runs
 from mjx_dlo.evaluate.episodes import Episodes, subsample
 
@@ -203,8 +204,22 @@ def read_csv(path: Path) -> list[dict]:
 
 
 @pytest.mark.filterwarnings("ignore:os.fork")  # imageio-ffmpeg's encoder subprocess for the episode video
+def _programs_at_each_agent(monkeypatch) -> list[tuple[str, int]]:
+    """Record, as each agent starts, how many compiled programs the suite's environments hold (a list filled in
+    as ``eval.py --compare`` runs)."""
+    seen, real = [], agents_lib.run_agent
+
+    def run(agent, trained, suite, **kwargs):
+        seen.append((agent, sum(len(e.programs) for e in suite._envs.values())))
+        return real(agent, trained, suite, **kwargs)
+
+    monkeypatch.setattr(agents_lib, "run_agent", run)
+    return seen
+
+
 def test_compare_end_to_end(tiny, monkeypatch, capsys):
     monkeypatch.setenv("MJX_DLO_CACHE", str(tiny / "cache"))
+    programs = _programs_at_each_agent(monkeypatch)
     out, report = tiny / "eval", tiny / "docs" / "RESULTS.md"
     argv = ["--compare", "multiac6", "multiac6*", "--orientation", "--backend", "jax", "mujoco", "--outputs",
             str(tiny / "outputs"), "--goals-per-set", "2", "--n-per-zeta", "1", "--steps", "2", "--out",
@@ -212,6 +227,8 @@ def test_compare_end_to_end(tiny, monkeypatch, capsys):
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out
     assert "Table II" in printed and "Table III" in printed
+    # MultiAC6* runs MultiAC6's Agent_p: its programs are kept for it, not compiled again
+    assert next(n for a, n in programs if a == "multiac6*") > 0, programs
     for name in ("compare", "orientation", "orientation-stepped"):
         for ext in ("csv", "md", "png"):
             assert (out / f"{name}.{ext}").stat().st_size > 0, (name, ext)
@@ -259,10 +276,13 @@ def test_jacobian_servo_beside_ddpg(tiny, monkeypatch):
     the table of what learning adds, whose shares of goals solved by one agent only are consistent with the two
     success rates (SR_ddpg - SR_servo = only DDPG - only servo, on the same goals)."""
     monkeypatch.setenv("MJX_DLO_CACHE", str(tiny / "cache"))
+    programs = _programs_at_each_agent(monkeypatch)
     out = tiny / "eval-jacobian"
     argv = ["--compare", "jacobian", "multiac6*", "--outputs", str(tiny / "outputs"), "--goals-per-set", "3",
             "--n-per-zeta", "1", "--steps", "3", "--out", str(out), "--no-progress", "--no-pictures"]
     assert cli.main(argv) == 0
+    # no later agent runs the servo: its programs (on the same environment) are freed before MultiAC6* starts
+    assert programs == [("jacobian", 0), ("multiac6*", 0)], programs
     rows = [r for r in read_csv(out / "compare.csv") if r["agent"] == "jacobian"]
     assert {(r["set"], r["delta_cm"]) for r in rows} == {(s, d) for s in ("seen", "unseen", "large")
                                                           for d in ("5.0", "3.0")}
