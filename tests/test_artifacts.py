@@ -27,7 +27,7 @@ SCENES = {ROOT / "artifacts" / "authors": {"mesh": "authors", "attachment": "aut
 #: The goal-set folders of the transfer tables (docs/RESULTS.md: the default bar's agents on finer bars):
 #: folder -> (sim.load keyword arguments, {set: goals per orientation}).
 TRANSFER = {ROOT / "artifacts" / "3x33": ({"mesh": "3x33"}, {"seen": 50, "unseen": 50, "large": 50}),
-            ROOT / "artifacts" / "fine": ({"mesh": "fine"}, {"large": 8})}
+            ROOT / "artifacts" / "fine": ({"mesh": "fine"}, {"seen": 8, "unseen": 8, "large": 8})}
 
 
 @pytest.fixture()
