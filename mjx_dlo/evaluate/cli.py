@@ -151,7 +151,7 @@ class Run:
         self.notes: list[str] = []
         self.chained: list = []
         self.model = model if model is not None else sim.load()
-        self.suite = self._suite(self.model, args.n_per_zeta, args.sets, args.goal_folder or artifact_goals(args))
+        self.suite = self._suite(self.model, args.n_per_zeta, args.sets, goal_folder(args))
         self.opts = {b: agents_lib.Options(steps=args.steps, stop=min(args.deltas) / 100.0, backend=b,
                                            mujoco_timestep=args.mujoco_timestep, ac_sets=args.ac_sets,
                                            batch=args.batch, chunk=args.chunk, progress=self.progress)
@@ -466,9 +466,12 @@ def check_transfer(trained: dict[str, dict], scene_hash: str) -> None:
                          "--attachment, or drop --transfer")
 
 
-def artifact_goals(args) -> Path | None:
-    """The goal sets of an ``--artifacts`` folder (``<folder>/goals``), where it has them: they were made on its
-    scene, as its agents were (with ``--transfer``, on another scene than the one evaluated: None)."""
+def goal_folder(args) -> Path | None:
+    """The goal-set folder of a run: ``--goal-folder``, else the ``--artifacts`` folder's ``goals/`` where it has
+    one (made on its scene, as its agents were; not with ``--transfer``, whose agents' scene is another), else
+    None (the package's sets, then the cache)."""
+    if getattr(args, "goal_folder", None):
+        return Path(args.goal_folder)
     if getattr(args, "transfer", False):
         return None
     folder = Path(args.artifacts) / "goals" if getattr(args, "artifacts", None) else None
@@ -515,7 +518,7 @@ def main(argv: list[str] | None = None) -> int:
         trained = load_trained(args, slots, given, model.scene_hash)
         if args.transfer:
             check_transfer(trained, model.scene_hash)
-        check_goal_folder(args.goal_folder or artifact_goals(args), model.scene_hash)
+        check_goal_folder(goal_folder(args), model.scene_hash)
     except (runs_lib.MissingRun, CheckpointError, artifacts.ArtifactError, FileNotFoundError, ValueError,
             RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
