@@ -191,10 +191,23 @@ def _about(seconds: float) -> str:
     return f"about {seconds / 60:.0f} min" if seconds < 7200 else f"about {seconds / 3600:.0f} h"
 
 
+def val_n_per_zeta(n_per_zeta: int) -> int:
+    """Goals per orientation of the validation set beside test sets of ``n_per_zeta``: the standard
+    :data:`~mjx_dlo.envs.goals.VAL_N_PER_ZETA` unless the test sets are smaller (a trial run), then a quarter."""
+    if n_per_zeta >= goals_lib.VAL_N_PER_ZETA:
+        return goals_lib.VAL_N_PER_ZETA
+    return max(1, n_per_zeta // 4)
+
+
+def set_size(name: str, n_per_zeta: int) -> int:
+    """Goals per orientation of set ``name`` in a run whose test sets have ``n_per_zeta``."""
+    return val_n_per_zeta(n_per_zeta) if name == "val" else n_per_zeta
+
+
 def missing_goal_sets(folder: Path, model, n_per_zeta: int) -> list[str]:
     out = []
     for name in goals_lib.SETS:
-        n = goals_lib.VAL_N_PER_ZETA if name == "val" else n_per_zeta
+        n = set_size(name, n_per_zeta)
         if not goals_lib.set_path(name, model, 0, n, "paths", folder).is_file():
             out.append(name)
     return out
@@ -202,8 +215,7 @@ def missing_goal_sets(folder: Path, model, n_per_zeta: int) -> list[str]:
 
 def make_goal_sets(folder: Path, model, n_per_zeta: int, progress: bool) -> None:
     for name in missing_goal_sets(folder, model, n_per_zeta):
-        n = goals_lib.VAL_N_PER_ZETA if name == "val" else n_per_zeta
-        goals_lib.load_or_generate(model, name, n_per_zeta=n, folder=folder, progress=progress)
+        goals_lib.load_or_generate(model, name, n_per_zeta=set_size(name, n_per_zeta), folder=folder, progress=progress)
 
 
 def train(job: Job, log=print) -> None:
@@ -337,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     root, out = Path(args.root), Path(args.out)
     if args.score:
-        n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
+        n_val = val_n_per_zeta(args.n_per_zeta)
         try:
             rows = score(args.score, sim.load(mesh=args.mesh, attachment=args.attachment), n_val, root / "goals")
         except (ValueError, OSError) as e:
@@ -366,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     shipped = {j for j in todo_all if own_root and not done(j, cfgs[j])
                and exported(j, cfgs[j], root, model.scene_hash)}
     todo = [j for j in todo_all if not done(j, cfgs[j]) and j not in shipped]
-    n_val = goals_lib.VAL_N_PER_ZETA if args.n_per_zeta == 125 else max(1, args.n_per_zeta // 4)
+    n_val = val_n_per_zeta(args.n_per_zeta)
     points = sum(int(c["episodes"]) // max(1, int(c["checkpoint_every"])) + 1 for c in cfgs.values())
     text, seconds = plan(todo, cfgs, missing_goal_sets(goal_folder, model, args.n_per_zeta), points, args.mesh)
     done_jobs = len(todo_all) - len(todo)

@@ -70,6 +70,9 @@ def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch, capsys):
     assert any(k.startswith("agents/position-max/s0/") for k in man["files"])
     curve = read_csv(artifacts.agent_path("position:max", 0, root) / "curve.csv")
     assert [int(c["transitions"]) for c in curve] == [12, 24] and all(0 <= float(c["success"]) <= 1 for c in curve)
+    vals = [p.name for p in (root / "goals").glob("val-*")]
+    assert len(vals) == 1 and "-n1-" in vals[0]  # one validation set, made with the test sets: the curves' own
+    assert all(int(c["n"]) == 8 for c in curve)
     compare = read_csv(out / "eval" / "compare.csv")
     assert {x["agent"] for x in compare} == {"multiac6", "multiac6-oneshot", "multiac6*"}
     assert (out / "eval" / "orientation.csv").is_file() and (out / "learning_curves.png").is_file()
