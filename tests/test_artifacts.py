@@ -99,6 +99,18 @@ def test_other_scene_or_simulator_version_is_a_clear_error(copy, model):
 
 
 
+def _check_agents(root, scene, kwargs: dict) -> list[str]:
+    """Load every agent an artifact folder holds on its scene, check it was trained with the scene's options
+    ``kwargs`` and acts; return the slots."""
+    slots = artifacts.shipped_slots(root)
+    for slot in slots:
+        for seed in artifacts.shipped_seeds(slot, root):
+            policy = runs.load(slot, artifacts.agent(slot, seed, root, scene_hash=scene.scene_hash)).policy
+            assert {k: policy.meta["config"][k] for k in kwargs} == kwargs
+            assert policy(np.zeros(policy.obs_size)).shape == (policy.action_size,)
+    return slots
+
+
 @pytest.mark.parametrize("root", list(SCENES), ids=lambda p: p.name)
 def test_other_scene_artifacts_verify(root, model, tmp_path):
     """``artifacts/authors``: the goal sets and agents trained on the authors' mesh and grasp verify against
@@ -112,13 +124,7 @@ def test_other_scene_artifacts_verify(root, model, tmp_path):
     for name in goals.SETS:
         n = goals.VAL_N_PER_ZETA if name == "val" else 125
         assert len(goals.load(goals.set_path(name, scene, 0, n, "paths", root / "goals"), scene)) == 8 * n
-    slots = artifacts.shipped_slots(root)
-    assert {"orientation", "position:max"} <= set(slots), slots
-    for slot in slots:
-        for seed in artifacts.shipped_seeds(slot, root):
-            policy = runs.load(slot, artifacts.agent(slot, seed, root, scene_hash=scene.scene_hash)).policy
-            assert {k: policy.meta["config"][k] for k in SCENES[root]} == SCENES[root]
-            assert policy(np.zeros(policy.obs_size)).shape == (policy.action_size,)
+    assert {"orientation", "position:max"} <= set(_check_agents(root, scene, SCENES[root]))
     cache = tmp_path / "cache"
     argv = ["--compare", "multiac6", "--artifacts", str(root), "--sets", "seen", "--goals-per-set", "4",
             "--seeds", "0", "--no-pictures", "--no-progress", "--out", str(tmp_path / "eval")]
@@ -141,7 +147,8 @@ def test_other_scene_artifacts_verify(root, model, tmp_path):
 def test_transfer_goal_sets_verify(root, model):
     """``artifacts/3x33`` and ``artifacts/fine``: the goal sets of the transfer tables verify against their scene
     only, hold the sets those tables evaluate, and ``eval.py`` accepts them as ``--goal-folder`` on that scene
-    and refuses them on another (it would otherwise generate the other scene's sets into the folder)."""
+    and refuses them on another (it would otherwise generate the other scene's sets into the folder); the agents
+    trained on that bar load and were trained on it."""
     kwargs, sets = TRANSFER[root]
     scene = sim.load(**kwargs)
     man = artifacts.verify(root, scene_hash=scene.scene_hash)
@@ -151,6 +158,7 @@ def test_transfer_goal_sets_verify(root, model):
     cli.check_goal_folder(root / "goals", scene.scene_hash)
     with pytest.raises(artifacts.ArtifactError, match="made on scene"):
         cli.check_goal_folder(root / "goals", model.scene_hash)
+    _check_agents(root, scene, kwargs)  # the agents trained on that bar, where the folder holds some
 
 
 def test_write_manifest_seals_a_folder_of_goal_sets(tmp_path, model, capsys):
