@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +14,7 @@ import mjx_dlo
 from mjx_dlo import envs as env_lib
 from mjx_dlo import sim
 from mjx_dlo.envs import goals, rewards, workspace
+from mjx_dlo.envs.goals.__main__ import main as goals_main
 
 
 @pytest.fixture(scope="session")
@@ -301,15 +305,24 @@ def test_generate_cli_makes_the_sets_of_another_scene(model, tmp_path, capsys):
     """``python -m mjx_dlo.envs.goals generate --mesh M``: the set is made on that scene (its hash names the
     file, and it loads there and not on the default scene); an unknown mesh is a usage error."""
     other = sim.load(mesh="3x5")
-    goals.main(["generate", "seen_flat", "--n-per-zeta", "1", "--mesh", "3x5", "--out", str(tmp_path)])
+    goals_main(["generate", "seen_flat", "--n-per-zeta", "1", "--mesh", "3x5", "--out", str(tmp_path)])
     path = goals.set_path("seen_flat", other, 0, 1, "paths", tmp_path)
     assert str(path) in capsys.readouterr().out
     assert len(goals.load(path, other)) == 8
     with pytest.raises(ValueError, match="another scene"):
         goals.load(path, model)
     with pytest.raises(SystemExit) as exit_:
-        goals.main(["generate", "seen", "--mesh", "9q"])
+        goals_main(["generate", "seen", "--mesh", "9q"])
     assert exit_.value.code == 2 and "unknown mesh '9q'" in capsys.readouterr().err
+
+
+def test_goals_cli_runs_as_a_module_once():
+    """``python -m mjx_dlo.envs.goals`` runs its command line without runpy's warning that the module was
+    already imported (which would run it twice, as ``__main__`` and as itself, with two ``GoalSet`` classes)."""
+    r = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "mjx_dlo.envs.goals", "--help"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "generate" in r.stdout and "RuntimeWarning" not in r.stderr
 
 
 @pytest.mark.parametrize("mode", ["position", "ac6"])

@@ -18,7 +18,6 @@ those of another scene), and :func:`load_or_generate` makes any other set on fir
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import hashlib
@@ -175,7 +174,7 @@ def enable_compile_cache() -> None:
 
 #: The goal sets that ship with the package (the paper's test sets and a validation set, on the default scene),
 #: named as :func:`file_name` names a cached set; :func:`load_or_generate` looks here before the cache.
-SHIPPED = Path(__file__).resolve().parents[1] / "pretrained" / "goals"
+SHIPPED = Path(__file__).resolve().parents[2] / "pretrained" / "goals"
 
 
 def set_path(name: str, model: SceneModel, seed: int, n_per_zeta: int, procedure: str,
@@ -401,34 +400,3 @@ def resolve(
             raise ValueError(f"unknown goal set {goals!r}: not a set name ({sorted(SETS)}) nor a file")
         return load(goals, model)
     raise TypeError(f"goals must be a set name, a path or a GoalSet, got {type(goals).__name__}")
-
-
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m mjx_dlo.envs.goals", description="Generate goal-shape sets.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    g = sub.add_parser("generate", help="generate goal sets into the cache folder (or --out)")
-    g.add_argument("sets", nargs="*", default=list(SETS), help=f"sets to make (default all: {list(SETS)})")
-    g.add_argument("--n-per-zeta", type=int, default=125,
-                   help=f"goals per orientation (default 125; {VAL_N_PER_ZETA} for val)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--procedure", choices=["paths", "sequential"], default="paths")
-    g.add_argument("--out", help="folder for the files (default: $MJX_DLO_CACHE/goals)")
-    g.add_argument("--mesh", default="paper", help="the bar's mesh (sim.load(mesh=...)): paper, fine, converged, "
-                                                  "authors, or NxL")
-    g.add_argument("--attachment", default="top", help="how the gripper holds the bar: top or authors")
-    args = ap.parse_args(argv)
-    try:
-        model = sim.load(mesh=args.mesh, attachment=args.attachment)
-    except ValueError as e:
-        ap.error(str(e))
-    for name in args.sets:
-        t0 = time.perf_counter()
-        n = VAL_N_PER_ZETA if name == "val" and args.n_per_zeta == 125 else args.n_per_zeta
-        goals = load_or_generate(model, name, seed=args.seed, n_per_zeta=n, procedure=args.procedure,
-                                 folder=args.out)
-        where = set_path(name, model, args.seed, n, args.procedure, args.out)
-        print(f"{name}: {len(goals)} goals in {time.perf_counter() - t0:.0f} s -> {where}")
-
-
-if __name__ == "__main__":
-    main()
