@@ -60,8 +60,9 @@ SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15
 #: by :func:`mesh_key` (``2x17`` is ``paper``, ``4x65`` is ``fine``): the ``seconds`` of each agent's
 #: ``metrics.csv`` (the authors' mesh, worked tet by tet, took 2,250-3,120 s a bar agent against the default's
 #: 1,400-2,070 s; ``3x33``: Agent_p seeds 0-2 in 4,625, 6,419 and 5,916 s against the default's 1,404 s, AC6
-#: seeds 0-2 in 5,661, 4,764 and 6,810 s against 2,143 s, AC3 seeds 0-1 in 5,762 and 5,973 s against 1,720-3,271 s:
-#: the largest ratio plans), or, where no whole run was made, the first 20 vector steps of Agent_p, 240
+#: seeds 0-2 in 5,661, 4,764 and 6,810 s against 2,143 s, AC3 seeds 0-2 in 5,762, 5,973 and 8,159 s against
+#: 1,720-3,271 s, the last beside an evaluation that shared the two cores: the largest ratio of the other runs
+#: plans), or, where no whole run was made, the first 20 vector steps of Agent_p, 240
 #: environments (``fine``: 703.8 s against the default's 4.8 s; on ``3x33`` that rate, 57.2 s against 3.9 s,
 #: overstated the whole run's 3.2 times: the first steps move every bar from home). A mesh that is not listed has
 #: no measured rate.
