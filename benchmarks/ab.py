@@ -18,7 +18,7 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
 the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio),
-for a mesh whose free MuJoCo C scene does not fit in memory (the converged bar's).
+for a mesh whose free MuJoCo C scene is too slow to step (the converged bar's: benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations

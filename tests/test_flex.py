@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from mjx_dlo import sim
-from mjx_dlo.sim import flex, robot, scene, statics
+from mjx_dlo.sim import beam, flex, robot, scene, statics
 from mjx_dlo.sim import mujoco as mujoco_backend
 from mjx_dlo.sim.transforms import mat_to_quat, rot_x, rot_y
 
@@ -196,6 +196,62 @@ def test_forces_match_mujoco_full_scene(any_mesh, jfuncs):
         assert np.max(np.abs(spring)) > 1.0 and np.max(np.abs(damper)) > 0.1
         assert rel_err(fs, spring) <= FORCE_RTOL, (k, rel_err(fs, spring))
         assert rel_err(fd, damper) <= FORCE_RTOL, (k, rel_err(fd, damper))
+
+
+def test_converged_bar_matches_mujoco():
+    """The converged bar (13 x 13 x 193 nodes, 96,844 dofs; MuJoCo's scene compiled on demand within
+    ``scene.FINE_ARENA_BYTES``, about 2.5 minutes here): MuJoCo's spring, damper and gravity forces equal the JAX
+    engine's at a deformed, moving state, and the JAX equilibria with the TCP at home and 10 cm to the side (the
+    bar carried along, as ``beam.settled_features``) leave every free vertex a MuJoCo net force below 1e-6 N,
+    the bound of the default bar's statics test (tests/test_sim.py)."""
+    model = scene.load(mesh="converged")
+    fm, m = model.flex, model.mj_model
+    assert m.nv == 3 * len(free_vertices(fm)) + len(model.arm.dof_adr)
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    d = mujoco.MjData(m)
+    dofs = mujoco_backend.vertex_dofs(model)
+    free = dofs[:, 0] >= 0
+    np.testing.assert_array_equal(np.flatnonzero(free), free_vertices(fm))
+    home = np.asarray(model.home_q)
+
+    def forces(x, v, q):
+        """MuJoCo's positions (nvert, 3) and spring, damper and bias forces on the free dofs (no solver)."""
+        d.qpos[:], d.qvel[:] = mujoco_backend.to_mujoco(model, x, v, q, dofs)
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_fwdVelocity(m, d)
+        idx = dofs[free]
+        return mujoco_backend.vertex_positions(model, d), d.qfrc_spring[idx], d.qfrc_damper[idx], d.qfrc_bias[idx]
+
+    x, v = random_state(fm, np.random.default_rng(3), dx=5e-4, dv=0.05)  # 0.5 mm: the layers are 5.4 mm apart
+    xm, spring, damper, bias = forces(x, v, home)
+    np.testing.assert_allclose(xm, x, atol=1e-9)
+    assert np.max(np.abs(spring)) > 1.0 and np.max(np.abs(damper)) > 1e-3
+    assert rel_err(np.asarray(flex.elastic_force(fm, jnp.asarray(x)))[free], spring) <= FORCE_RTOL
+    assert rel_err(np.asarray(flex.damping_force(fm, jnp.asarray(x), jnp.asarray(v)))[free], damper) <= FORCE_RTOL
+    np.testing.assert_allclose(np.asarray(flex.gravity_force(fm))[free], -bias, rtol=1e-12, atol=1e-15)
+
+    tcp, rot = (np.asarray(a) for a in robot.tcp_pose(model.arm, model.home_q))
+    side = robot.ik(model.arm, model.home_q, jnp.asarray(tcp + [0.0, 0.10, 0.0]), jnp.asarray(mat_to_quat(rot)))
+    assert bool(side.ok)
+    settle = jax.jit(lambda fm, x, held: statics.solve_static(fm, x, held, xtol=1e-9, max_iter=400))
+    net = {}
+    for name, q in (("home", home), ("10 cm sideways", np.asarray(side.q))):
+        pose = tuple(np.asarray(a) for a in robot.tcp_pose(model.arm, jnp.asarray(q)))
+        start = beam.carried(fm, fm.x0, (tcp, rot), pose)
+        x, info = settle(fm, start, scene.held_positions(model, *map(jnp.asarray, pose)))
+        assert bool(info.converged), name
+        x = np.asarray(x)
+        xm, spring, damper, bias = forces(x, np.zeros_like(x), q)
+        np.testing.assert_allclose(xm, x, atol=1e-9, err_msg=name)  # the held layer where the hand holds it
+        net[name] = float(np.max(np.abs(spring + damper - bias)))
+        # The residual the JAX solver reports is this same net force.
+        np.testing.assert_allclose(float(info.residual), net[name], rtol=1e-3, atol=1e-10, err_msg=name)
+        # The criterion is sharp: the bar moved 1 micrometre off the equilibrium is far from it.
+        off = x + np.where(free[:, None], np.random.default_rng(4).normal(0.0, 1e-6, x.shape), 0.0)
+        _, spring_off, _, _ = forces(off, np.zeros_like(x), q)
+        assert np.max(np.abs(spring_off - bias)) > 1e-3, name
+    assert np.max(x[:, 1] - np.asarray(fm.x0)[:, 1]) > 0.09  # the last pose bent the bar sideways
+    assert all(f < 1e-6 for f in net.values()), f"MuJoCo net force (N) at the JAX equilibria: {net}"
 
 
 # --------------------------------------------------------------------------- energy

@@ -535,9 +535,19 @@ def _pin(xml: str, p: SceneParams, ids) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _compile(xml: str) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
+#: MuJoCo's arena (``MjData`` memory: stack and constraints) for the scene of a bar meshed more finely than
+#: ``flex.PAIR_MAX_PER`` vertices a layer, bytes. MuJoCo's own sizing grows faster than the bar: 1.4 GB for 7 x 7
+#: x 129 nodes (115 MB used by ``mj_forward``); for the converged bar (13 x 13 x 193) more than a 20 GB address
+#: space holds, where ``mj_forward`` uses 24-140 MB.
+FINE_ARENA_BYTES = 1 << 30
+
+
+def _compile(xml: str, memory: int | None = None) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
+    """The scene's spec and compiled model; ``memory``: MuJoCo's arena in bytes (None: MuJoCo's sizing)."""
     try:
         spec = mujoco.MjSpec.from_string(xml)
+        if memory is not None:
+            spec.memory = memory
         m = spec.compile()
     except Exception as err:  # mujoco raises ValueError with the compiler's message
         raise ValueError(f"MuJoCo could not compile the scene: {err}") from err
@@ -552,16 +562,35 @@ def _vertex_order(m: mujoco.MjModel, p: SceneParams) -> np.ndarray:
     return _layer_order(d.flexvert_xpos, p)
 
 
-def _held_model(xml: str, p: SceneParams) -> tuple[mujoco.MjModel, np.ndarray, mujoco.MjModel]:
+def _held_model(xml: str, p: SceneParams, memory: int | None = None) -> tuple[mujoco.MjModel, np.ndarray,
+                                                                               mujoco.MjModel]:
     """MuJoCo's scene with the bar's held vertices on the hand (:func:`_attach_to_hand`), the JAX vertex order,
-    and the model it was made from (held vertices pinned, the rest of the bar free)."""
+    and the model it was made from (held vertices pinned, the rest of the bar free).
+
+    ``memory`` (bytes, :data:`FINE_ARENA_BYTES`) is for a bar meshed too finely for MuJoCo's own arena sizing:
+    that scene also skips MuJoCo's collision pass where nothing can collide (:func:`_skip_collisions`). None
+    leaves both to MuJoCo."""
     held = list(held_ids(p))
-    spec, m_free = _compile(_pin(xml, p, held))
+    spec, m_free = _compile(_pin(xml, p, held), memory)
+    if memory is not None:
+        _skip_collisions(m_free)
     order = _vertex_order(m_free, p)
     _attach_to_hand(spec, m_free, order[held])
     m_held = spec.compile()
+    if memory is not None:
+        _skip_collisions(m_held)
     _copy_rest_geometry(m_free, m_held)
     return m_held, order, m_free
+
+
+def _skip_collisions(m: mujoco.MjModel) -> None:
+    """Disable MuJoCo's collision pass in place when nothing in the scene can collide (no geom or flex with a
+    contact type or affinity, no explicit pair): the same dynamics, without the broad phase, whose per-body
+    buffers overflow a 1 GB arena on the converged bar (32,617 vertex bodies). A scene that can collide is
+    left as it is."""
+    if m.npair or np.any(m.geom_contype | m.geom_conaffinity) or np.any(m.flex_contype | m.flex_conaffinity):
+        return
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
 
 
 def _unpack_stiffness(packed: np.ndarray) -> np.ndarray:
@@ -596,7 +625,7 @@ def _copy_rest_geometry(m_free: mujoco.MjModel, m_held: mujoco.MjModel) -> None:
 def _checked_held_model(xml: str, p: SceneParams, arm: robot.Arm) -> mujoco.MjModel:
     """:func:`_held_model`'s scene for a :class:`SceneModel` whose ``arm`` was read off the pinned bar: checks that
     the arm's joints sit where that model's addresses say."""
-    m_held = _held_model(xml, p)[0]
+    m_held = _held_model(xml, p, FINE_ARENA_BYTES)[0]
     full = robot.arm_from_model(m_held)
     if (full.qpos_adr, full.dof_adr) != (arm.qpos_adr, arm.dof_adr):
         raise RuntimeError("the arm's joints are not where the scene model expects them")
