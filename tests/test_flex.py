@@ -200,10 +200,11 @@ def test_forces_match_mujoco_full_scene(any_mesh, jfuncs):
 
 def test_converged_bar_matches_mujoco():
     """The converged bar (13 x 13 x 193 nodes, 96,844 dofs; MuJoCo's scene compiled on demand within
-    ``scene.FINE_ARENA_BYTES``, about 2.5 minutes here): MuJoCo's spring, damper and gravity forces equal the JAX
-    engine's at a deformed, moving state, and the JAX equilibria with the TCP at home and 10 cm to the side (the
-    bar carried along, as ``beam.settled_features``) leave every free vertex a MuJoCo net force below 1e-6 N,
-    the bound of the default bar's statics test (tests/test_sim.py)."""
+    ``scene.FINE_ARENA_BYTES``, about 2.5 of the test's 4.5 minutes here): MuJoCo's spring, damper and gravity
+    forces equal the JAX engine's at a deformed, moving state; the JAX equilibria with the TCP at home and 10 cm
+    to the side (the bar carried along, as ``beam.settled_features``) leave every free vertex a MuJoCo net force
+    below 1e-6 N, the bound of the default bar's statics test (tests/test_sim.py); and MuJoCo C settles the bar
+    at home onto the JAX equilibrium."""
     model = scene.load(mesh="converged")
     fm, m = model.flex, model.mj_model
     assert m.nv == 3 * len(free_vertices(fm)) + len(model.arm.dof_adr)
@@ -234,7 +235,7 @@ def test_converged_bar_matches_mujoco():
     side = robot.ik(model.arm, model.home_q, jnp.asarray(tcp + [0.0, 0.10, 0.0]), jnp.asarray(mat_to_quat(rot)))
     assert bool(side.ok)
     settle = jax.jit(lambda fm, x, held: statics.solve_static(fm, x, held, xtol=1e-9, max_iter=400))
-    net = {}
+    net, eq = {}, {}
     for name, q in (("home", home), ("10 cm sideways", np.asarray(side.q))):
         pose = tuple(np.asarray(a) for a in robot.tcp_pose(model.arm, jnp.asarray(q)))
         start = beam.carried(fm, fm.x0, (tcp, rot), pose)
@@ -250,8 +251,24 @@ def test_converged_bar_matches_mujoco():
         off = x + np.where(free[:, None], np.random.default_rng(4).normal(0.0, 1e-6, x.shape), 0.0)
         _, spring_off, _, _ = forces(off, np.zeros_like(x), q)
         assert np.max(np.abs(spring_off - bias)) > 1e-3, name
-    assert np.max(x[:, 1] - np.asarray(fm.x0)[:, 1]) > 0.09  # the last pose bent the bar sideways
+        eq[name] = x
+    assert np.max(eq["10 cm sideways"][:, 1] - np.asarray(fm.x0)[:, 1]) > 0.09  # it bent the bar sideways
     assert all(f < 1e-6 for f in net.values()), f"MuJoCo net force (N) at the JAX equilibria: {net}"
+
+    # MuJoCo C stepping the bar at h = 2 s (the speed benchmarks' timestep) from its rest shape, set moving down at
+    # 1 mm/s (a bar at rest is "still" for the settle criterion), settles onto the JAX equilibrium. Its
+    # conjugate-gradient solver: the Newton solver's sizing overflows at 96,844 dofs.
+    # Settled as the default bar's reference is (tests/test_sim.py: below 1e-6 m/s), its feature points agree
+    # within that test's 1 mm, and every vertex within 0.1 micrometre.
+    ref = sim.MujocoBackend(model, timestep=2.0, settle_tol=1e-6, max_settle_steps=20)
+    ref.m.opt.solver = mujoco.mjtSolver.mjSOL_CG
+    v = np.where(free[:, None], [0.0, 0.0, -1e-3], 0.0)
+    st = ref.settle(mujoco_backend.MjState(*mujoco_backend.to_mujoco(model, np.asarray(fm.x0), v, home, dofs)))
+    assert st.settled and st.steps > 0, st.steps
+    x_mj = ref.positions(st)
+    features = np.asarray(scene.feature_points(model, jnp.asarray(eq["home"])))
+    assert np.max(np.linalg.norm(ref.features(st) - features, axis=-1)) < 1e-3
+    assert np.max(np.abs(x_mj - eq["home"])) < 1e-7
 
 
 # --------------------------------------------------------------------------- energy
