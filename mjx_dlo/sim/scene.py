@@ -557,28 +557,23 @@ def _compile(xml: str, memory: int | None = None) -> tuple[mujoco.MjSpec, mujoco
 
 
 def _vertex_order(m: mujoco.MjModel, p: SceneParams) -> np.ndarray:
+    """The JAX order of MuJoCo's flex vertices, from their positions at ``qpos0`` (kinematics only)."""
     d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_flex(m, d)
     return _layer_order(d.flexvert_xpos, p)
 
 
 def _held_model(xml: str, p: SceneParams, memory: int | None = None) -> tuple[mujoco.MjModel, np.ndarray,
                                                                                mujoco.MjModel]:
     """MuJoCo's scene with the bar's held vertices on the hand (:func:`_attach_to_hand`), the JAX vertex order,
-    and the model it was made from (held vertices pinned, the rest of the bar free).
-
-    ``memory`` (bytes, :data:`FINE_ARENA_BYTES`) is for a bar meshed too finely for MuJoCo's own arena sizing:
-    that scene also skips MuJoCo's collision pass where nothing can collide (:func:`_skip_collisions`). None
-    leaves both to MuJoCo."""
+    and the model it was made from (held vertices pinned, the rest of the bar free); ``memory`` as in
+    :func:`_compile`."""
     held = list(held_ids(p))
     spec, m_free = _compile(_pin(xml, p, held), memory)
-    if memory is not None:
-        _skip_collisions(m_free)
     order = _vertex_order(m_free, p)
     _attach_to_hand(spec, m_free, order[held])
     m_held = spec.compile()
-    if memory is not None:
-        _skip_collisions(m_held)
     _copy_rest_geometry(m_free, m_held)
     return m_held, order, m_free
 
@@ -626,6 +621,7 @@ def _checked_held_model(xml: str, p: SceneParams, arm: robot.Arm) -> mujoco.MjMo
     """:func:`_held_model`'s scene for a :class:`SceneModel` whose ``arm`` was read off the pinned bar: checks that
     the arm's joints sit where that model's addresses say."""
     m_held = _held_model(xml, p, FINE_ARENA_BYTES)[0]
+    _skip_collisions(m_held)
     full = robot.arm_from_model(m_held)
     if (full.qpos_adr, full.dof_adr) != (arm.qpos_adr, arm.dof_adr):
         raise RuntimeError("the arm's joints are not where the scene model expects them")
