@@ -14,11 +14,14 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
     python -m benchmarks.ab --mesh 3x33 --batch 64 --timesteps 0.5 --rounds 3   # another mesh of the bar
     python -m benchmarks.ab --mesh authors --attachment authors     # the authors' mesh and grasp
-    python -m benchmarks.ab --mesh converged --batch 4 --mujoco-envs 0 --rounds 1   # JAX alone, no ratio
+    python -m benchmarks.ab --mesh converged --batch 4 --devices 1 --chunk 4 --mujoco-envs 2 --timesteps 2.0 \
+        --mujoco-solver cg --rounds 2 --steps 1                           # the converged bar
+    python -m benchmarks.ab --mesh 4x65 --batch 4 --mujoco-envs 0 --rounds 1   # JAX alone, no ratio
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
-the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio),
-for a mesh whose free MuJoCo C scene is too slow to step (the converged bar's: benchmarks/RESULTS.md).
+the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio).
+``--mujoco-solver cg`` steps MuJoCo C with conjugate gradient, as the converged bar's test does: on its 96,844 dofs
+Newton's arrays outgrow the 1 GB arena once any constraint is active (``mjx_dlo.sim.mujoco.SOLVERS``).
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ def steal_share(before: np.ndarray, after: np.ndarray) -> float:
 
 def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: list[float], rounds: int,
                 mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",), mesh: str = "2x17",
-                attachment: str = "top") -> dict:
+                attachment: str = "top", mujoco_solver: str = "newton") -> dict:
     """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
     JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices, once per named
     option set in ``settle``) for ``rounds`` rounds of ``steps`` control steps each, every engine continuing its
@@ -73,7 +76,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     fastest MuJoCo C timestep of that round), its mean Newton iterations and the steal share; and per option
     set the median, smallest and largest ratio. ``mesh``: the bar's mesh, ``NxL`` (N nodes along each side of
     the section, L layers; :func:`benchmarks.common.mesh_params`) or a mesh name, and ``attachment`` how the gripper
-    holds it (``mjx_dlo.sim.scene.ATTACHMENTS``), the same for both engines. The process must
+    holds it (``mjx_dlo.sim.scene.ATTACHMENTS``), the same for both engines; ``mujoco_solver`` MuJoCo C's
+    constraint solver (``mjx_dlo.sim.mujoco.SOLVERS``). The process must
     have been started with ``devices`` host devices (``XLA_FLAGS``, see :func:`main`)."""
     import jax
     import jax.numpy as jnp
@@ -97,7 +101,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
         states[name] = jax.block_until_ready(moves[name](state, put(walk[0]), quat))  # compiles; untimed
         compile_s[name] = time.perf_counter() - t0
 
-    refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads) for h in timesteps} if mujoco_envs else {}
+    refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads, solver=mujoco_solver)
+            for h in timesteps} if mujoco_envs else {}
     mj_walk = commands(mujoco_envs, rounds * steps + 1)
     mj_quat = np.broadcast_to(DOWN, (mujoco_envs, 4))
     mj_states = {}
@@ -108,14 +113,16 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     for r in range(rounds):
         ks = range(1 + r * steps, 1 + (r + 1) * steps)
         c0 = cpu_times()
-        rates = {}
+        rates, warnings = {}, {}
         for h, ref in refs.items():
+            warnings[f"h={h:g} s"] = 0
             t0 = time.perf_counter()
             for k in ks:
                 mj_states[h] = ref.move_tcp_batch(mj_states[h], mj_walk[k], mj_quat)
+                warnings[f"h={h:g} s"] += sum(st.warnings for st in mj_states[h])
             rates[f"mujoco C h={h:g} s"] = mujoco_envs * steps / (time.perf_counter() - t0)
         best = max(rates.values(), default=float("nan"))
-        row = {"round": r + 1, **rates}
+        row = {"round": r + 1, **rates, "mj_warnings": warnings}
         for name, move in moves.items():
             iters = []
             t0 = time.perf_counter()
@@ -132,7 +139,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
         ratios = np.array([row[f"jax {name}"]["ratio"] for row in out])
         summary[name] = {"ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
                          "ratio_max": float(ratios.max())}
-    return {"mesh": mesh, "attachment": attachment, "batch": batch, "devices": devices, "chunk": chunk,
+    return {"mesh": mesh, "attachment": attachment, "mujoco_solver": mujoco_solver, "batch": batch,
+            "devices": devices, "chunk": chunk,
             "steps_per_round": steps, "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s,
             "rounds": out,
             "settle": {name: settles()[name].changes() for name in settle}, "ratios": summary}
@@ -154,14 +162,17 @@ def table(res: dict) -> str:
             cells += [rate, ratio, f"{j['newton_iters_mean']:.2f}"]
         lines.append(f"| {row['round']} | {' | '.join(cells)} | {100 * row['steal']:.0f}% |")
     lines.append("")
+    warned = {h: sum(row["mj_warnings"][h] for row in res["rounds"]) for h in res["rounds"][0]["mj_warnings"]}
+    if any(warned.values()):
+        lines.append(f"MuJoCo C warnings over the timed rounds (MjState.warnings, all environments): {warned}")
     for n, r in res["ratios"].items():
         if not engines:
             rates = [row[f"jax {n}"]["rate"] for row in res["rounds"]]
             lines.append(f"JAX {n} alone on the {res['mesh']} mesh ({res['attachment']} attachment): median "
                          f"{np.median(rates):.3g} control steps/s over {len(rates)} rounds (no MuJoCo C)")
             continue
-        lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C on the {res['mesh']} "
-                     f"mesh ({res['attachment']} attachment), per round: median "
+        lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C ({res['mujoco_solver']} "
+                     f"solver) on the {res['mesh']} mesh ({res['attachment']} attachment), per round: median "
                      f"{r['ratio_median']:.1f}x (range {r['ratio_min']:.1f}-{r['ratio_max']:.1f}x over "
                      f"{len(res['rounds'])} rounds)")
     return "\n".join(lines)
@@ -184,6 +195,8 @@ def main() -> None:
                          "(default 2x17, the paper's), or a mesh name (paper, fine, authors, ...)")
     ap.add_argument("--attachment", default="top",
                     help="how the gripper holds the bar: top (default) or authors (mjx_dlo.sim.scene.ATTACHMENTS)")
+    ap.add_argument("--mujoco-solver", default="newton",
+                    help="MuJoCo C's constraint solver: newton (default) or cg (the converged bar's)")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
     if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1 or args.mujoco_envs < 0:
@@ -192,8 +205,13 @@ def main() -> None:
         raise SystemExit(f"--batch {args.batch} does not split evenly over {args.devices} devices")
     if args.devices > 1:  # before JAX starts: one host device per thread
         os.environ["XLA_FLAGS"] = xla_flags_with_host_devices(args.devices)
+    from mjx_dlo.sim.mujoco import SOLVERS  # after XLA_FLAGS: it starts JAX
+
+    if args.mujoco_solver not in SOLVERS:
+        raise SystemExit(f"--mujoco-solver {args.mujoco_solver!r}: one of {', '.join(SOLVERS)}")
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
-                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle), args.mesh, args.attachment)
+                      args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle), args.mesh, args.attachment,
+                      args.mujoco_solver)
     print(table(res))
     if args.json:
         with open(args.json, "w") as f:

@@ -257,11 +257,10 @@ def test_converged_bar_matches_mujoco():
 
     # MuJoCo C stepping the bar at h = 2 s (the speed benchmarks' timestep) from its rest shape, set moving down at
     # 1 mm/s (a bar at rest is "still" for the settle criterion), settles onto the JAX equilibrium. Its
-    # conjugate-gradient solver: the Newton solver's sizing overflows at 96,844 dofs.
+    # conjugate-gradient solver, whose arrays fit the 1 GB arena whatever constraints are active (Newton's do not).
     # Settled as the default bar's reference is (tests/test_sim.py: below 1e-6 m/s), its feature points agree
     # within that test's 1 mm, and every vertex within 0.1 micrometre.
-    ref = sim.MujocoBackend(model, timestep=2.0, settle_tol=1e-6, max_settle_steps=20)
-    ref.m.opt.solver = mujoco.mjtSolver.mjSOL_CG
+    ref = sim.MujocoBackend(model, timestep=2.0, settle_tol=1e-6, max_settle_steps=20, solver="cg")
     v = np.where(free[:, None], [0.0, 0.0, -1e-3], 0.0)
     st = ref.settle(mujoco_backend.MjState(*mujoco_backend.to_mujoco(model, np.asarray(fm.x0), v, home, dofs)))
     assert st.settled and st.steps > 0, st.steps

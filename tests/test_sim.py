@@ -326,6 +326,8 @@ def test_mujoco_backend_rejects(model):
         ref.move_tcp(st, [np.nan, 0.0, 0.4], down_quat())
     with pytest.raises(ValueError):
         ref.move_tcp(st, [0.5, 0.0, 0.4], [1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="unknown MuJoCo solver 'pgs'"):
+        sim.MujocoBackend(model, solver="pgs")
 
 
 def test_mujoco_backend_joint_path_and_speed(model):

@@ -1,11 +1,11 @@
 """The same scene and control step on MuJoCo's C engine: the oracle of the tests, and a second backend.
 
-``SceneModel.mj_model`` is the compiled scene with the bar's top layer re-assigned to the ``hand`` body
-(an exact rigid grasp) and the bottom layer pinned. This module steps it with ``mujoco.mj_step``
-(``integrator="discrete"``, Newton solver): the arm follows the commanded joint path as a kinematic input
-(its joints get a huge armature, so the bar cannot push it, and its state is written every step), then
-the bar settles dynamically until the fastest vertex moves slower than ``settle_tol`` (1e-4 m/s, the
-authors' "settle until still").
+``SceneModel.mj_model`` is the compiled scene with the bar's top layer re-assigned to the ``hand`` body (an
+exact rigid grasp) and the bottom layer pinned. This module steps it with ``mujoco.mj_step``
+(``integrator="discrete"``, Newton solver, or conjugate gradient where Newton's arrays outgrow the arena): the arm
+follows the commanded joint path as a kinematic input (its joints get a huge armature, so the bar cannot push
+it, and its state is written every step), then the bar settles dynamically until the fastest vertex moves slower
+than ``settle_tol`` (1e-4 m/s, the authors' "settle until still").
 
 Numpy in, numpy out, functional: a :class:`MjState` is a value; each call copies it into a private
 ``MjData``. Batches run on threads (``mj_step`` releases the GIL).
@@ -34,6 +34,10 @@ ARM_ARMATURE = 1e9
 #: The JAX engine's path is finer (``sim.MAX_SUBSTEP``); fewer steps here make MuJoCo's control step no
 #: slower, and every comparison of the two engines (tests, ``benchmarks/``) runs MuJoCo C with this one.
 MAX_SUBSTEP = 0.015
+#: MuJoCo's constraint solvers by name (``MujocoBackend(solver=...)``). Newton is the scene's. On the converged bar
+#: (96,844 dofs) Newton's arrays outgrow the 1 GB arena (``scene.FINE_ARENA_BYTES``) once any constraint is active
+#: (an arm joint at its limit: ``mjWARN_CNSTRFULL``); conjugate gradient's fit.
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +117,8 @@ class MujocoBackend:
       max_substep, max_subrot, max_substeps: the gripper path is followed in as many steps as
         :func:`mjx_dlo.sim.joint_path_substeps` gives (one mj_step per sub-step).
       iterations, tolerance: MuJoCo's solver settings (high enough that it raises no warning).
+      solver: MuJoCo's constraint solver, a key of :data:`SOLVERS`: ``"newton"`` (the scene's) or ``"cg"``
+        (conjugate gradient: the one that steps the converged bar, ``mesh="converged"``).
       threads: worker threads for :meth:`move_tcp_batch` (default: all cores).
     """
 
@@ -129,9 +135,13 @@ class MujocoBackend:
         iterations: int = 2000,
         tolerance: float = 1e-12,
         threads: int | None = None,
+        solver: str = "newton",
     ):
+        if solver not in SOLVERS:
+            raise ValueError(f"unknown MuJoCo solver {solver!r}: one of {sorted(SOLVERS)}")
         self.model = model
         m = copy.deepcopy(model.mj_model)
+        m.opt.solver = SOLVERS[solver]
         m.opt.timestep = timestep
         m.opt.iterations = iterations
         m.opt.tolerance = tolerance
