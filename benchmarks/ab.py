@@ -14,14 +14,14 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab --settle default converged        # the JAX engine also with sim.CONVERGED_PATH
     python -m benchmarks.ab --mesh 3x33 --batch 64 --timesteps 0.5 --rounds 3   # another mesh of the bar
     python -m benchmarks.ab --mesh authors --attachment authors     # the authors' mesh and grasp
-    python -m benchmarks.ab --mesh converged --batch 4 --devices 1 --chunk 4 --mujoco-envs 2 --timesteps 2.0 \
-        --mujoco-solver cg --rounds 2 --steps 1                           # the converged bar
-    python -m benchmarks.ab --mesh 4x65 --batch 4 --mujoco-envs 0 --rounds 1   # JAX alone, no ratio
+    python -m benchmarks.ab --mesh converged --batch 4 --devices 1 --chunk 4 --mujoco-envs 0 --rounds 3 \
+        --steps 1                                                         # JAX alone, no ratio
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
-the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio).
-``--mujoco-solver cg`` steps MuJoCo C with conjugate gradient, as the converged bar's test does: on its 96,844 dofs
-Newton's arrays outgrow the 1 GB arena once any constraint is active (``mjx_dlo.sim.mujoco.SOLVERS``).
+the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio),
+for a mesh on which MuJoCo C does not settle (the converged bar's: ``benchmarks.settle``, benchmarks/RESULTS.md).
+``--mujoco-solver cg`` steps MuJoCo C with conjugate gradient, whose arrays fit the 1 GB arena whatever constraints
+are active (``mjx_dlo.sim.mujoco.SOLVERS``).
 """
 
 from __future__ import annotations

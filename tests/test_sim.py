@@ -3,6 +3,7 @@ equilibria checked in MuJoCo's own forces, batching, rejection of bad commands, 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -330,6 +331,17 @@ def test_mujoco_backend_rejects(model):
         sim.MujocoBackend(model, solver="pgs")
 
 
+def test_mujoco_settle_reports_warnings(model):
+    """A settle MuJoCo warns about (a NaN velocity, which makes it reset the data) says so in ``MjState.warnings``;
+    a clean one reports none."""
+    ref = sim.MujocoBackend(model, max_settle_steps=1)
+    st = ref.init()
+    assert ref.settle(dataclasses.replace(st, qvel=st.qvel + 1e-3)).warnings == 0
+    bad = st.qvel.copy()
+    bad[ref.vertex_dofs[0]] = np.nan
+    assert ref.settle(dataclasses.replace(st, qvel=bad)).warnings == 1
+
+
 def test_mujoco_backend_joint_path_and_speed(model):
     """The backend's public pieces of a control step (used by benchmarks/warp.py): the IK and sub-step count
     of a command, and the fastest vertex speed of a batch of velocities."""
@@ -570,6 +582,7 @@ def test_scene_hash_ignores_cameras_only():
 
 
 TWO_DEVICES = """
+import dataclasses
 import json
 import jax, jax.numpy as jnp, numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec

@@ -212,7 +212,8 @@ class MujocoBackend:
         """Step with the arm still until the fastest vertex is below ``settle_tol``."""
         d = d or self._data()
         d.qpos[:], d.qvel[:] = state.qpos, state.qvel
-        steps, warn0 = self._settle(d), _warnings(d)
+        warn0 = _warnings(d)
+        steps = self._settle(d)
         return MjState(d.qpos.copy(), d.qvel.copy(), steps=steps, settled=self.max_speed(d.qvel) < self.settle_tol,
                        warnings=_warnings(d) - warn0)
 
