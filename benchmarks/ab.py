@@ -35,6 +35,7 @@ import numpy as np
 
 from benchmarks.common import (
     DOWN,
+    MAX_STEP,
     SETTLES,
     check_mesh,
     commands,
@@ -66,7 +67,7 @@ def steal_share(before: np.ndarray, after: np.ndarray) -> float:
 
 def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: list[float], rounds: int,
                 mujoco_envs: int, threads: int, settle: tuple[str, ...] = ("default",), mesh: str = "2x17",
-                attachment: str = "top", mujoco_solver: str = "newton") -> dict:
+                attachment: str = "top", mujoco_solver: str = "newton", max_step: float = MAX_STEP) -> dict:
     """Alternate MuJoCo C (each of ``timesteps``, ``mujoco_envs`` environments on ``threads`` threads) and the
     JAX engine (``sim.move_tcp_batch``, ``batch`` environments over ``devices`` host devices, once per named
     option set in ``settle``) for ``rounds`` rounds of ``steps`` control steps each, every engine continuing its
@@ -77,8 +78,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
     set the median, smallest and largest ratio. ``mesh``: the bar's mesh, ``NxL`` (N nodes along each side of
     the section, L layers; :func:`benchmarks.common.mesh_params`) or a mesh name, and ``attachment`` how the gripper
     holds it (``mjx_dlo.sim.scene.ATTACHMENTS``), the same for both engines; ``mujoco_solver`` MuJoCo C's
-    constraint solver (``mjx_dlo.sim.mujoco.SOLVERS``). The process must
-    have been started with ``devices`` host devices (``XLA_FLAGS``, see :func:`main`)."""
+    constraint solver (``mjx_dlo.sim.mujoco.SOLVERS``), ``max_step`` the walk's largest step per axis (m). The
+    process must have been started with ``devices`` host devices (``XLA_FLAGS``, see :func:`main`)."""
     import jax
     import jax.numpy as jnp
 
@@ -90,7 +91,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
                          f"{host_devices_flag(devices)} before JAX starts")
     model = sim.load(**mesh_params(mesh), attachment=attachment)
     dmesh, put = env_mesh(devices)
-    walk = commands(batch, rounds * steps + 1)
+    walk = commands(batch, rounds * steps + 1, max_step=max_step)
     quat = put(jnp.broadcast_to(jnp.asarray(DOWN), (batch, 4)))
     moves, states, compile_s = {}, {}, {}
     for name in settle:
@@ -103,7 +104,7 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
 
     refs = {h: sim.MujocoBackend(model, timestep=h, threads=threads, solver=mujoco_solver)
             for h in timesteps} if mujoco_envs else {}
-    mj_walk = commands(mujoco_envs, rounds * steps + 1)
+    mj_walk = commands(mujoco_envs, rounds * steps + 1, max_step=max_step)
     mj_quat = np.broadcast_to(DOWN, (mujoco_envs, 4))
     mj_states = {}
     for h, ref in refs.items():  # the untimed first step (compiles the IK of the backend)
@@ -139,8 +140,8 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
         ratios = np.array([row[f"jax {name}"]["ratio"] for row in out])
         summary[name] = {"ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()),
                          "ratio_max": float(ratios.max())}
-    return {"mesh": mesh, "attachment": attachment, "mujoco_solver": mujoco_solver, "batch": batch,
-            "devices": devices, "chunk": chunk,
+    return {"mesh": mesh, "attachment": attachment, "mujoco_solver": mujoco_solver, "max_step": max_step,
+            "batch": batch, "devices": devices, "chunk": chunk,
             "steps_per_round": steps, "mujoco_envs": mujoco_envs, "threads": threads, "compile_s": compile_s,
             "rounds": out,
             "settle": {name: settles()[name].changes() for name in settle}, "ratios": summary}
@@ -165,16 +166,17 @@ def table(res: dict) -> str:
     warned = {h: sum(row["mj_warnings"][h] for row in res["rounds"]) for h in res["rounds"][0]["mj_warnings"]}
     if any(warned.values()):
         lines.append(f"MuJoCo C warnings over the timed rounds (MjState.warnings, all environments): {warned}")
+    walk = f"walk steps up to {100 * res.get('max_step', MAX_STEP):g} cm per axis"
     for n, r in res["ratios"].items():
         if not engines:
             rates = [row[f"jax {n}"]["rate"] for row in res["rounds"]]
             lines.append(f"JAX {n} alone on the {res['mesh']} mesh ({res['attachment']} attachment): median "
-                         f"{np.median(rates):.3g} control steps/s over {len(rates)} rounds (no MuJoCo C)")
+                         f"{np.median(rates):.3g} control steps/s over {len(rates)} rounds (no MuJoCo C), {walk}")
             continue
         lines.append(f"JAX {n} ({dict(res['settle'][n]) or 'the defaults'}) vs MuJoCo C ({res['mujoco_solver']} "
                      f"solver) on the {res['mesh']} mesh ({res['attachment']} attachment), per round: median "
                      f"{r['ratio_median']:.1f}x (range {r['ratio_min']:.1f}-{r['ratio_max']:.1f}x over "
-                     f"{len(res['rounds'])} rounds)")
+                     f"{len(res['rounds'])} rounds), {walk}")
     return "\n".join(lines)
 
 
@@ -197,10 +199,13 @@ def main() -> None:
                     help="how the gripper holds the bar: top (default) or authors (mjx_dlo.sim.scene.ATTACHMENTS)")
     ap.add_argument("--mujoco-solver", default="newton",
                     help="MuJoCo C's constraint solver: newton (default) or cg (the converged bar's)")
+    ap.add_argument("--max-step", type=float, default=MAX_STEP,
+                    help="the walk's largest step per axis, m (default 0.045, the position agent's largest action)")
     ap.add_argument("--json", help="write the result here as JSON")
     args = ap.parse_args()
-    if args.rounds < 1 or args.steps < 1 or args.batch < 1 or args.devices < 1 or args.mujoco_envs < 0:
-        raise SystemExit("--rounds, --steps, --batch and --devices must be positive, --mujoco-envs at least 0")
+    if min(args.rounds, args.steps, args.batch, args.devices, args.max_step) <= 0 or args.mujoco_envs < 0:
+        raise SystemExit("--rounds, --steps, --batch, --devices and --max-step must be positive, --mujoco-envs at "
+                         "least 0")
     if args.batch % args.devices:
         raise SystemExit(f"--batch {args.batch} does not split evenly over {args.devices} devices")
     if args.devices > 1:  # before JAX starts: one host device per thread
@@ -211,7 +216,7 @@ def main() -> None:
         raise SystemExit(f"--mujoco-solver {args.mujoco_solver!r}: one of {', '.join(SOLVERS)}")
     res = interleaved(args.batch, args.steps, args.devices, args.chunk, args.timesteps, args.rounds,
                       args.mujoco_envs, os.cpu_count() or 1, tuple(args.settle), args.mesh, args.attachment,
-                      args.mujoco_solver)
+                      args.mujoco_solver, args.max_step)
     print(table(res))
     if args.json:
         with open(args.json, "w") as f:

@@ -15,13 +15,18 @@ HOME_TCP = np.array([0.5545, 0.0, 0.5211])
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz of R_x(pi): TCP pointing down
 
 
-def commands(n_env: int, n_steps: int, seed: int = 0) -> np.ndarray:
-    """(n_steps, n_env, 3) TCP targets: a random walk of steps up to 4.5 cm per axis inside the pose box."""
+#: The walk's largest step per axis, m: the position agent's largest action.
+MAX_STEP = 0.045
+
+
+def commands(n_env: int, n_steps: int, seed: int = 0, max_step: float = MAX_STEP) -> np.ndarray:
+    """(n_steps, n_env, 3) TCP targets: a random walk of steps up to ``max_step`` (m) per axis inside the pose
+    box. A smaller ``max_step`` scales the same draws, so the walk keeps its directions."""
     rng = np.random.default_rng(seed)
     pos = np.broadcast_to(HOME_TCP, (n_env, 3)).copy()
     out = []
     for _ in range(n_steps):
-        pos = np.clip(pos + rng.uniform(-0.045, 0.045, pos.shape), POSE_LOW, POSE_HIGH)
+        pos = np.clip(pos + max_step / MAX_STEP * rng.uniform(-MAX_STEP, MAX_STEP, pos.shape), POSE_LOW, POSE_HIGH)
         out.append(pos.copy())
     return np.stack(out)
 

@@ -6,6 +6,7 @@ shows whether and how fast a mesh gets there. Examples::
 
     python -m benchmarks.settle --mesh converged --timesteps 2.0 0.5 --solver cg   # the converged bar
     python -m benchmarks.settle --mesh 2x17 --envs 4                               # the paper's bar
+    python -m benchmarks.settle --mesh converged --timesteps 2.0 --solver cg --max-step 0.005   # 5 mm steps
 """
 
 from __future__ import annotations
@@ -16,20 +17,21 @@ import time
 
 import numpy as np
 
-from benchmarks.common import DOWN, check_mesh, commands, mesh_params
+from benchmarks.common import DOWN, MAX_STEP, check_mesh, commands, mesh_params
 
 
-def settle_trace(mesh: str, timesteps: list[float], envs: int, max_steps: int, solver: str) -> list[dict]:
+def settle_trace(mesh: str, timesteps: list[float], envs: int, max_steps: int, solver: str,
+                 max_step: float = MAX_STEP) -> list[dict]:
     """Per timestep h (s) and environment: the command (3,) m, the seconds of its control step, and the fastest
     vertex's speed (m/s) after the path is followed and one mj_step, then after each further mj_step, until it is
-    below ``settle_tol`` or ``max_steps`` steps have run."""
+    below ``settle_tol`` or ``max_steps`` steps have run. ``max_step``: the walk's largest step per axis, m."""
     from mjx_dlo import sim
 
     model = sim.load(**mesh_params(mesh))
     t0 = time.perf_counter()
     _ = model.mj_model  # compiled on first read (the converged bar: minutes)
     print(f"# MuJoCo C scene of the {mesh} mesh compiled in {time.perf_counter() - t0:.0f} s", flush=True)
-    walk = commands(envs, 1)
+    walk = commands(envs, 1, max_step=max_step)
     out = []
     for h in timesteps:
         ref = sim.MujocoBackend(model, timestep=h, solver=solver, max_settle_steps=1)
@@ -56,13 +58,16 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=2, help="environments (the walk's first commands)")
     ap.add_argument("--max-steps", type=int, default=26, help="mj_steps after which a settle is given up")
     ap.add_argument("--solver", default="newton", help="MuJoCo C's constraint solver: newton or cg")
+    ap.add_argument("--max-step", type=float, default=MAX_STEP,
+                    help="the walk's largest step per axis, m (default 0.045, the position agent's largest action)")
     ap.add_argument("--json", help="write the rows here as JSON")
     args = ap.parse_args()
     from mjx_dlo.sim.mujoco import SOLVERS
 
-    if args.solver not in SOLVERS or args.envs < 1 or args.max_steps < 1 or min(args.timesteps) <= 0:
-        raise SystemExit(f"--solver one of {', '.join(SOLVERS)}; --envs, --max-steps and --timesteps positive")
-    rows = settle_trace(args.mesh, args.timesteps, args.envs, args.max_steps, args.solver)
+    if args.solver not in SOLVERS or min(args.envs, args.max_steps, *args.timesteps, args.max_step) <= 0:
+        raise SystemExit(f"--solver one of {', '.join(SOLVERS)}; --envs, --max-steps, --timesteps and --max-step "
+                         "positive")
+    rows = settle_trace(args.mesh, args.timesteps, args.envs, args.max_steps, args.solver, args.max_step)
     for r in rows:
         s = np.asarray(r["speeds"])
         print(f"h = {r['timestep']:g} s, env {r['env']}: {'settled' if r['settled'] else 'not settled'} after "
