@@ -1,4 +1,4 @@
-"""The JAX engine's ratio to MuJoCo C measured in alternating rounds, so that the machine's drift cancels.
+r"""The JAX engine's ratio to MuJoCo C measured in alternating rounds, so that the machine's drift cancels.
 
 ``benchmarks.sim`` times MuJoCo C and each JAX batch size minutes apart. On a shared VM whose speed moves by up
 to 2x within minutes, a ratio of two such rates can be off by as much (a table of it put 256 environments at
@@ -16,12 +16,15 @@ as stolen by the hypervisor (``steal`` in ``/proc/stat``).
     python -m benchmarks.ab --mesh authors --attachment authors     # the authors' mesh and grasp
     python -m benchmarks.ab --mesh converged --batch 4 --devices 1 --chunk 4 --mujoco-envs 0 --rounds 3 \
         --steps 1                                                         # JAX alone, no ratio
+    python -m benchmarks.ab --mesh converged --batch 4 --devices 1 --chunk 4 --mujoco-envs 2 --timesteps 2.0 \
+        --mujoco-solver cg --rounds 3 --steps 1 --max-step 0.005          # steps up to 5 mm: MuJoCo C settles
 
 With several ``--settle`` option sets (``benchmarks.common.settles``), each runs its own JAX walk, one after
 the other within each round, and gets its own ratio. ``--mujoco-envs 0`` times the JAX engine alone (no ratio),
 for a mesh on which MuJoCo C does not settle (the converged bar's: ``benchmarks.settle``, benchmarks/RESULTS.md).
-``--mujoco-solver cg`` steps MuJoCo C with conjugate gradient, whose arrays fit the 1 GB arena whatever constraints
-are active (``mjx_dlo.sim.mujoco.SOLVERS``).
+``--max-step`` scales the walk's steps down (the same draws), for a walk that stays short of a fine bar's
+buckling onset. ``--mujoco-solver cg`` steps MuJoCo C with conjugate gradient, whose arrays fit the 1 GB arena
+whatever constraints are active (``mjx_dlo.sim.mujoco.SOLVERS``).
 """
 
 from __future__ import annotations
@@ -147,6 +150,11 @@ def interleaved(batch: int, steps: int, devices: int, chunk: int, timesteps: lis
             "settle": {name: settles()[name].changes() for name in settle}, "ratios": summary}
 
 
+def _rate(rate: float) -> str:
+    """A rate in control steps/s for the table: one decimal from 10 up, three significant digits below."""
+    return f"{rate:.1f}" if rate >= 10 else f"{rate:.3g}"
+
+
 def table(res: dict) -> str:
     """The rounds of :func:`interleaved` as a Markdown table, with the median ratio."""
     engines = [k for k in res["rounds"][0] if k.startswith("mujoco")]
@@ -155,12 +163,11 @@ def table(res: dict) -> str:
                                  for n in names])
     lines = [f"| round | {head} | steal |", "|---" * (len(engines) + 3 * len(names) + 2) + "|"]
     for row in res["rounds"]:
-        cells = [f"{row[e]:.1f}" for e in engines]
+        cells = [_rate(row[e]) for e in engines]
         for n in names:
             j = row[f"jax {n}"]
             ratio = "-" if np.isnan(j["ratio"]) else f"{j['ratio']:.1f}"
-            rate = f"{j['rate']:.1f}" if j["rate"] >= 10 else f"{j['rate']:.3g}"
-            cells += [rate, ratio, f"{j['newton_iters_mean']:.2f}"]
+            cells += [_rate(j["rate"]), ratio, f"{j['newton_iters_mean']:.2f}"]
         lines.append(f"| {row['round']} | {' | '.join(cells)} | {100 * row['steal']:.0f}% |")
     lines.append("")
     warned = {h: sum(row["mj_warnings"][h] for row in res["rounds"]) for h in res["rounds"][0]["mj_warnings"]}
