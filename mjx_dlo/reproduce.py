@@ -62,11 +62,11 @@ SECONDS_PER_1K = {"position": 1.45, "ac3": 1.45, "ac6": 1.6, "orientation": 0.15
 #: 1,400-2,070 s; ``3x33``: Agent_p seeds 0-2 in 4,625, 6,419 and 5,916 s against the default's 1,404 s, AC6
 #: seeds 0-2 in 5,661, 4,764 and 6,810 s against 2,143 s, AC3 seeds 0-2 in 5,762, 5,973 and 8,159 s against
 #: 1,720-3,271 s, the last beside an evaluation that shared the two cores: the largest ratio of the other runs
-#: plans), or, where no whole run was made, the first 20 vector steps of Agent_p, 240
-#: environments (``fine``: 703.8 s against the default's 4.8 s; on ``3x33`` that rate, 57.2 s against 3.9 s,
-#: overstated the whole run's 3.2 times: the first steps move every bar from home). A mesh that is not listed has
-#: no measured rate.
-MESH_COST = {"2x17": 1.0, "authors": 1.55, "3x33": 4.6, "4x65": 146.0}
+#: plans), or, where no whole run was made, Agent_p's vector steps 21-70 (240 environments, seed 0), past the
+#: first 20, which move every bar from home (``fine``: 95.3 s per 1,000 transitions against the default's 1.45;
+#: on ``3x33`` steps 21-80 ran at 0.6x its whole run's rate, so this overstates). A mesh that is not listed has no
+#: measured rate.
+MESH_COST = {"2x17": 1.0, "authors": 1.55, "3x33": 4.6, "4x65": 66.0}
 #: The same for the steps that only simulate (goal sets, validation curves, the tables), from the seconds to
 #: generate the ``seen`` set: 63 s on the default mesh and 61 s on the authors', compiling included (about 35 s);
 #: 212 s on ``3x33``; about 2,800 s on ``fine``, about 200 s of it compiling.
