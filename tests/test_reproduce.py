@@ -48,7 +48,7 @@ def test_eval_runs_from_the_shipped_artifacts(tmp_path):
                 assert float(x["sr_lo"]) <= float(x["sr"]) <= float(x["sr_hi"])
 
 
-def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch, capsys):
+def test_reproduce_tiny_budget_stops_and_resumes(tmp_path, monkeypatch, capsys, compile_cache):
     """The whole pipeline at a tiny budget (8-goal sets, a few training steps): the first call stops after one
     training job (--max-jobs 1, as an interrupted run would), the second goes on without redoing it, exports
     verified artifacts with validation curves and makes the tables from them."""

@@ -5,7 +5,10 @@ A score matrix is (seeds, tasks): one trained agent per row, and as tasks the gr
 set (8 for the MultiAC6 sets, 1 for the zeta = 0 sets), each cell the success rate of that seed's episodes on
 that orientation's goals. Every orientation has the same number of goals, so the mean over a row is the
 seed's success rate on the whole set. Intervals are rliable's stratified bootstrap (seeds resampled within
-each task) at 95 %, from a fixed random state so that a table is the same each time it is made.
+each task) at 95 %, from a fixed seed so that a table is the same each time it is made. rliable's
+``StratifiedBootstrap`` draws its resamples from NumPy's global generator (``np.random.choice``), not from the
+``random_state`` it is given, so :func:`intervals` seeds that generator for each matrix and restores its state
+afterwards.
 
 A difference between two agents is a finding only when their intervals do not overlap (:func:`verdict`);
 otherwise it is inconclusive at the interval's width.
@@ -33,24 +36,41 @@ def task_scores(success: np.ndarray, task: np.ndarray) -> np.ndarray:
         return np.bincount(task, weights=success, minlength=n) / count
 
 
+def mean_and_iqm(x: np.ndarray) -> np.ndarray:
+    """(2,) rliable's ``aggregate_mean`` and ``aggregate_iqm`` (the 25 % trimmed mean, as ``scipy.stats.trim_mean``
+    cuts it) of a (seeds, tasks) matrix, in one sort: the bootstrap calls it :data:`REPS` times an interval,
+    and rliable's pair costs about 0.13 ms a call, mostly SciPy's argument handling."""
+    x = np.asarray(x, np.float64)
+    flat = np.sort(x, axis=None)
+    cut = int(0.25 * flat.size)
+    return np.array([np.mean(np.mean(x, axis=0)), np.mean(flat[cut:flat.size - cut])])
+
+
 def intervals(scores: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict[str, float]]:
     """name -> {mean, lo, hi, iqm, iqm_lo, iqm_hi, seeds}: the mean and interquartile mean over seeds x tasks
-    of each (seeds, tasks) matrix in ``scores``, with 95 % stratified-bootstrap intervals."""
+    of each (seeds, tasks) matrix in ``scores``, with 95 % stratified-bootstrap intervals. Each matrix's
+    resamples come from ``seed`` alone (not from the other matrices in ``scores``), and NumPy's global
+    generator is left as it was."""
     from rliable import library as rly
-    from rliable import metrics as rly_metrics
-
-    def agg(x):
-        return np.array([rly_metrics.aggregate_mean(x), rly_metrics.aggregate_iqm(x)])
 
     clean = {k: np.asarray(v, np.float64)[:, ~np.any(np.isnan(np.asarray(v, np.float64)), axis=0)]
              for k, v in scores.items()}
-    with warnings.catch_warnings():  # arch warns that rliable passes its generator as random_state
-        warnings.simplefilter("ignore", FutureWarning)
-        point, ci = rly.get_interval_estimates(clean, agg, reps=REPS, confidence_interval_size=CONFIDENCE,
-                                               random_state=np.random.RandomState(seed))
-    return {k: {"mean": float(point[k][0]), "lo": float(ci[k][0, 0]), "hi": float(ci[k][1, 0]),
-                "iqm": float(point[k][1]), "iqm_lo": float(ci[k][0, 1]), "iqm_hi": float(ci[k][1, 1]),
-                "seeds": int(clean[k].shape[0])} for k in clean}
+    out = {}
+    saved = np.random.get_state()  # noqa: NPY002  (rliable draws from the legacy global generator)
+    try:
+        for k, x in clean.items():
+            np.random.seed(seed)  # noqa: NPY002  (the generator StratifiedBootstrap.update_indices uses)
+            with warnings.catch_warnings():  # arch warns that rliable passes its generator as random_state
+                warnings.simplefilter("ignore", FutureWarning)
+                point, ci = rly.get_interval_estimates({k: x}, mean_and_iqm, reps=REPS,
+                                                       confidence_interval_size=CONFIDENCE,
+                                                       random_state=np.random.RandomState(seed))
+            out[k] = {"mean": float(point[k][0]), "lo": float(ci[k][0, 0]), "hi": float(ci[k][1, 0]),
+                      "iqm": float(point[k][1]), "iqm_lo": float(ci[k][0, 1]), "iqm_hi": float(ci[k][1, 1]),
+                      "seeds": int(x.shape[0])}
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+    return out
 
 
 def verdict(a: dict, b: dict) -> str:
