@@ -39,7 +39,7 @@ def task_scores(success: np.ndarray, task: np.ndarray) -> np.ndarray:
 def mean_and_iqm(x: np.ndarray) -> np.ndarray:
     """(2,) rliable's ``aggregate_mean`` and ``aggregate_iqm`` (the 25 % trimmed mean, as ``scipy.stats.trim_mean``
     cuts it) of a (seeds, tasks) matrix, in one sort: the bootstrap calls it :data:`REPS` times an interval,
-    and rliable's pair costs about 0.13 ms a call, mostly SciPy's argument handling."""
+    and most of the time of rliable's pair is SciPy's argument handling."""
     x = np.asarray(x, np.float64)
     flat = np.sort(x, axis=None)
     cut = int(0.25 * flat.size)
