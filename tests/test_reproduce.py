@@ -25,6 +25,11 @@ def read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def outputs_listing() -> dict[str, int]:
+    """The files under the checkout's ``outputs/`` (eval.py's default ``--out``) and their modification times, ns."""
+    return {str(f): f.stat().st_mtime_ns for f in (ROOT / "outputs").rglob("*") if f.is_file()}
+
+
 def test_eval_runs_from_the_shipped_artifacts(tmp_path):
     """``python eval.py --compare ac3 ac6 multiac6 --goals-per-set 16`` on a fresh cache: every shipped seed of
     the agents of Table II that ship (MultiAC6 at least), and nothing is trained or generated."""
@@ -32,12 +37,13 @@ def test_eval_runs_from_the_shipped_artifacts(tmp_path):
     assert "multiac6" in agents
     cache = tmp_path / "cache"
     env = {**os.environ, "MJX_DLO_CACHE": str(cache)}
+    before = outputs_listing()
     r = subprocess.run([sys.executable, "eval.py", "--compare", *agents, "--goals-per-set", "16", "--out",
                         str(tmp_path / "eval"), "--no-pictures", "--no-progress"], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stderr[-3000:]
     assert not (cache / "goals").exists()  # the shipped goal sets were used
-    assert not (ROOT / "outputs" / "eval").exists() or True  # (the output went to --out)
+    assert outputs_listing() == before  # the tables went to --out, nothing into the checkout's outputs/
     rows = [x for x in read_csv(tmp_path / "eval" / "compare.csv") if x["source"] == "ours"]
     for a in agents:
         mine = [x for x in rows if x["agent"] == a]
