@@ -26,6 +26,32 @@ def test_axial_stiffness_is_EA_over_L(coarse):
     assert coarse["k"]["axial"] / coarse["theory"].axial == pytest.approx(1.0, abs=0.02)
 
 
+def test_stiffness_and_push_hessian_are_derivatives_of_settled_bars(coarse):
+    """The tangent stiffness at rest (:func:`beam.stiffness`) and the Hessian's derivative per metre of push (the G
+    of :func:`beam.linear_buckling`) against central differences over bars settled with the top layer moved by
+    +-h: they agree, and the differences shrink 4-fold as h halves (the differences' own second-order error)."""
+    model = coarse["model"]
+    fm = beam._weightless(model)
+    held = fm.x0[fm.held]
+    rest = beam._at_rest(fm)
+
+    def settled(axis, move):
+        return beam._solve(fm, fm.x0, held.at[:, axis].add(move))
+
+    for name, axis in (("axial", 2), ("lateral", 0)):
+        errors = []
+        for h in (1e-3, 5e-4):
+            f = [float(beam._grip(fm, settled(axis, s * h))[axis]) for s in (1.0, -1.0)]
+            errors.append(abs((f[0] - f[1]) / (2 * h) / coarse["k"][name] - 1.0))
+        assert errors[1] < 2e-5 and 3.5 < errors[0] / errors[1] < 4.5, (name, errors)
+    errors = []
+    for h in (1e-3, 5e-4):
+        up, down = beam._blocks(fm, settled(2, -h)), beam._blocks(fm, settled(2, h))
+        errors.append(max(float(np.max(np.abs((a - b) / (2 * h) - g)) / np.max(np.abs(g)))
+                          for a, b, g in zip(up, down, rest["g"], strict=True)))
+    assert errors[1] < 2e-6 and 3.5 < errors[0] / errors[1] < 4.5, errors
+
+
 def test_the_papers_mesh_locks_in_bending(coarse):
     """One linear tetrahedron across: the paper's resolution is 5-6x too stiff sideways and buckles at about
     4x Euler's load, after about 3.3 cm of push (the figures the README states)."""
@@ -76,16 +102,16 @@ def test_mesh_names():
 def test_the_converged_bar_bends_and_buckles_as_beam_theory_says():
     """``sim.load(mesh="converged")`` (13 x 13 x 193 nodes, 32,617 vertices, worked tet by tet): its lateral
     stiffness within 5 % of 12 E I / L^3 (still above it: linear tetrahedra converge from the stiff side), its
-    linearised buckling load and onset within 10 % of Euler's, and its axial stiffness E A / L within 1 %."""
+    linearised buckling load and onset within 10 % of Euler's, and its axial stiffness E A / L within 1 %. The
+    onset is bisected to 0.1 mm (1 % of Euler's)."""
     model = scene.load(mesh="converged")
     assert model.flex.tetwise and model.flex.x0.shape[0] == 169 * 193
     th = beam.theory(model)
-    k = beam.stiffness(model)
-    assert 1.0 < k["lateral"] / th.lateral < 1.05, k
-    assert k["axial"] / th.axial == pytest.approx(1.0, abs=0.01), k
-    onset = beam.linear_buckling(model)
-    assert onset["load"] / th.euler_load == pytest.approx(1.0, abs=0.10), onset
-    assert onset["drop"] / th.euler_drop == pytest.approx(1.0, abs=0.10), onset
+    row = beam.measure(model, limit=0.02, tol=1e-4)
+    assert 1.0 < row["lateral / 12EI/L^3"] < 1.05, row
+    assert row["axial / EA/L"] == pytest.approx(1.0, abs=0.01), row
+    assert row["onset load / Euler"] == pytest.approx(1.0, abs=0.10), row
+    assert row["onset drop mm"] / (1e3 * th.euler_drop) == pytest.approx(1.0, abs=0.10), row
 
 
 def test_the_converged_bar_takes_the_authors_grasp():

@@ -10,10 +10,12 @@ modulus E apply:
 - buckling under a straight push: Euler's load of the clamped-clamped column, P = 4 pi^2 E I / L^2, reached after
   a shortening of P L / (E A).
 
-Measured: the stiffnesses from central differences of the gripper's force (+-1 mm), and the buckling onset as the
-push at which the straight equilibrium stops being stable, i.e. the potential's Hessian over the free vertices
-stops being positive definite (its block Cholesky factorisation fails; the push advances in steps, each
-warm-started from the last, and the crossing is bisected).
+Measured: the stiffnesses as the derivative of the gripper's force at rest (the implicit function theorem: one
+factorisation of the potential's Hessian over the free vertices), and the buckling onset in two ways. The
+linearised one (:func:`linear_buckling`, as Euler's load is) is the push d at which K_0 + G d, the Hessian at rest
+plus its derivative along the push, stops being positive definite (its block Cholesky factorisation fails; d
+bisected). The followed one (:func:`buckling_onset`) is the push at which the straight equilibrium stops being
+stable: the push advances in steps, each warm-started from the last, and the crossing is bisected.
 
 Linear tetrahedra one element thick lock in bending: the paper's mesh (2 x 2 x 17 nodes) is several times too
 stiff against bending and buckling while its axial stiffness is right. ``python -m mjx_dlo.sim.beam`` prints the
@@ -178,19 +180,16 @@ def straight_drop(model: SceneModel, drops=DROPS, step: float = 0.005) -> np.nda
     return np.stack(out)
 
 
-def stiffness(model: SceneModel, move: float = 1e-3) -> dict[str, float]:
-    """Axial and lateral stiffness (N/m) of the weightless bar: central differences of the gripper's force over
-    +-``move`` m of the held top layer (no turn)."""
-    fm = _weightless(model)
-    held = fm.x0[fm.held]
-    out = {}
-    for name, axis in (("axial", 2), ("lateral", 0)):
-        f = []
-        for sign in (1.0, -1.0):
-            x = _solve(fm, fm.x0, held.at[:, axis].add(sign * move))
-            f.append(float(_grip(fm, x)[axis]))
-        out[name] = (f[0] - f[1]) / (2.0 * move)
-    return out
+def stiffness(model: SceneModel) -> dict[str, float]:
+    """Axial and lateral stiffness (N/m) of the weightless bar at rest: the derivative of the gripper's force along
+    a rigid translation of the held top layer (no turn) along the axis and sideways, along x (:func:`_at_rest`).
+    ``tests/test_beam.py`` checks it against central differences of settled bars."""
+    return _stiffness(_at_rest(_weightless(model)))
+
+
+def _stiffness(rest: dict) -> dict[str, float]:
+    k = np.asarray(rest["grip"])
+    return {"axial": float(k[0, 2]), "lateral": float(k[1, 0])}
 
 
 def _stable(fm: flex.FlexModel, x: jax.Array) -> bool:
@@ -248,26 +247,55 @@ def _definite(diag: jax.Array, upper: jax.Array) -> jax.Array:
     return jnp.all(jnp.isfinite(inv)) & jnp.all(jnp.isfinite(ms))
 
 
-def linear_buckling(model: SceneModel, probe: float = 1e-3, limit: float = 0.08, tol: float = 1e-5) -> dict:
+@jax.jit
+def _at_rest(fm: flex.FlexModel) -> dict[str, jax.Array]:
+    """The weightless bar's linear response at rest, from one block Cholesky factorisation of K_0, its Hessian over
+    the free vertices:
+
+    - ``grip`` (2, 3) N/m: the derivative of the gripper's force along a rigid translation of the held vertices
+      along z, then x, the bar following as its equilibrium does (K_0 t = the force change on the free vertices);
+    - ``k0`` and ``g``: K_0's blocks and those of G, K's derivative per metre of straight push along that
+      equilibrium tangent (forward mode through :func:`mjx_dlo.sim.flex.hessian_blocks`).
+    """
+    x, held = fm.x0, fm.x0[fm.held]
+
+    def energy_gradient(y):
+        return jax.grad(lambda z: flex.energy(fm, z))(y)
+
+    k0 = flex.hessian_blocks(fm, x, 1.0)
+    factor = flex.block_cholesky(*k0)
+
+    def tangent(direction):  # the equilibrium's change per metre of held translation along ``direction`` (3,)
+        u = jnp.zeros_like(x).at[fm.held].set(jnp.broadcast_to(direction, held.shape))
+        du = jax.jvp(energy_gradient, (x,), (u,))[1]
+        free = flex.block_solve(factor, -flex.on_free(fm, du).reshape(fm.n_free_layers, fm.block))
+        t = u.at[fm.free].add(free.reshape(-1, 3))
+        return t, jnp.sum(jax.jvp(energy_gradient, (x,), (t,))[1][fm.held], axis=0)
+
+    t, grip = jax.vmap(tangent)(jnp.eye(3)[jnp.array([2, 0])])
+    g = jax.jvp(lambda y: flex.hessian_blocks(fm, y, 1.0), (x,), (-t[0],))[1]
+    return {"grip": grip, "k0": k0, "g": g}
+
+
+def linear_buckling(model: SceneModel, limit: float = 0.08, tol: float = 1e-5) -> dict:
     """The linearised buckling onset of the weightless bar under a straight push (as Euler's load is).
 
-    The Hessian over the free vertices is taken at rest (K_0) and after a ``probe`` m push (K_0 + G probe, G
-    the geometric stiffness per metre of push); the onset is the smallest push d with K_0 + G d not positive
+    K_0 is the Hessian over the free vertices at rest and G its derivative per metre of push along the
+    equilibrium's tangent (:func:`_at_rest`); the onset is the smallest push d with K_0 + G d not positive
     definite (its block Cholesky factorisation fails), bisected to ``tol`` m. Unlike :func:`buckling_onset`
     it follows no equilibrium path, so it also sees the bifurcation of meshes whose tetrahedra are not
     symmetric about the axis (their pushed bar bends from the start and never crosses an instability).
 
-    Returns ``drop`` (m) and ``load`` (N: the gripper's push after ``probe`` scaled to ``drop``); NaN when K_0 +
-    G d is still positive definite at ``limit`` m."""
-    fm = _weightless(model)
-    held = fm.x0[fm.held]
-    x1 = _solve(fm, fm.x0, held.at[:, 2].add(-probe))
-    d0, u0 = _blocks(fm, fm.x0)
-    d1, u1 = _blocks(fm, x1)
+    Returns ``drop`` (m) and ``load`` (N: the axial stiffness at rest, :func:`stiffness`, times ``drop``); NaN
+    when K_0 + G d is still positive definite at ``limit`` m."""
+    return _onset(_at_rest(_weightless(model)), limit, tol)
+
+
+def _onset(rest: dict, limit: float, tol: float) -> dict[str, float]:
+    (d0, u0), (dg, ug) = rest["k0"], rest["g"]
 
     def definite(drop):
-        w = drop / probe
-        return bool(_definite(d0 + w * (d1 - d0), u0 + w * (u1 - u0)))
+        return bool(_definite(d0 + drop * dg, u0 + drop * ug))
 
     if definite(limit):
         return {"drop": float("nan"), "load": float("nan")}
@@ -276,7 +304,20 @@ def linear_buckling(model: SceneModel, probe: float = 1e-3, limit: float = 0.08,
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if definite(mid) else (lo, mid)
     drop = 0.5 * (lo + hi)
-    return {"drop": drop, "load": -float(_grip(fm, x1)[2]) * drop / probe}
+    return {"drop": drop, "load": float(rest["grip"][0, 2]) * drop}
+
+
+def measure(model: SceneModel, onset: bool = True, limit: float = 0.08, tol: float = 1e-5) -> dict[str, float]:
+    """``model``'s bar against :func:`theory`: its :func:`stiffness` (ratios ``axial / EA/L`` and ``lateral /
+    12EI/L^3``) and, if ``onset``, its :func:`linear_buckling` (``onset drop mm``, ``onset load / Euler``;
+    ``limit`` and ``tol`` m as there), from one factorisation at rest (:func:`_at_rest`)."""
+    th, rest = theory(model), _at_rest(_weightless(model))
+    k = _stiffness(rest)
+    row = {"axial / EA/L": k["axial"] / th.axial, "lateral / 12EI/L^3": k["lateral"] / th.lateral}
+    if onset:
+        b = _onset(rest, limit, tol)
+        row.update({"onset drop mm": 1e3 * b["drop"], "onset load / Euler": b["load"] / th.euler_load})
+    return row
 
 
 def mesh_label(model: SceneModel) -> str:
@@ -293,13 +334,7 @@ def ladder_table(meshes=LADDER, onset: bool = True, features: bool = False, prog
     for mesh in meshes:
         t0 = time.perf_counter()
         model = scene.load(mesh=mesh)
-        th = theory(model)
-        k = stiffness(model)
-        row = {"mesh": mesh_label(model), "vertices": int(model.flex.x0.shape[0]),
-               "axial / EA/L": k["axial"] / th.axial, "lateral / 12EI/L^3": k["lateral"] / th.lateral}
-        if onset:
-            b = linear_buckling(model)
-            row.update({"onset drop mm": 1e3 * b["drop"], "onset load / Euler": b["load"] / th.euler_load})
+        row = {"mesh": mesh_label(model), "vertices": int(model.flex.x0.shape[0]), **measure(model, onset)}
         if features:
             shapes.append(settled_features(model))
         row["seconds"] = time.perf_counter() - t0
