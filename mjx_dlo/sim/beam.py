@@ -188,6 +188,7 @@ def stiffness(model: SceneModel) -> dict[str, float]:
 
 
 def _stiffness(rest: dict) -> dict[str, float]:
+    """:func:`stiffness` from :func:`_at_rest`'s ``rest``."""
     k = np.asarray(rest["grip"])
     return {"axial": float(k[0, 2]), "lateral": float(k[1, 0])}
 
@@ -292,6 +293,7 @@ def linear_buckling(model: SceneModel, limit: float = 0.08, tol: float = 1e-5) -
 
 
 def _onset(rest: dict, limit: float, tol: float) -> dict[str, float]:
+    """:func:`linear_buckling` from :func:`_at_rest`'s ``rest``."""
     (d0, u0), (dg, ug) = rest["k0"], rest["g"]
 
     def definite(drop):
