@@ -46,9 +46,9 @@ def test_stiffness_and_push_hessian_are_derivatives_of_settled_bars(coarse):
         assert errors[1] < 2e-5 and 3.5 < errors[0] / errors[1] < 4.5, (name, errors)
     errors = []
     for h in (1e-3, 5e-4):
-        up, down = beam._blocks(fm, settled(2, -h)), beam._blocks(fm, settled(2, h))
+        pushed, pulled = beam._blocks(fm, settled(2, -h)), beam._blocks(fm, settled(2, h))
         errors.append(max(float(np.max(np.abs((a - b) / (2 * h) - g)) / np.max(np.abs(g)))
-                          for a, b, g in zip(up, down, rest["g"], strict=True)))
+                          for a, b, g in zip(pushed, pulled, rest["g"], strict=True)))
     assert errors[1] < 2e-6 and 3.5 < errors[0] / errors[1] < 4.5, errors
 
 

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_dlo.sim import flex, robot, scene, statics
+from mjx_dlo.sim import flex, implicit, robot, scene, statics
 from mjx_dlo.sim.scene import SceneModel
 from mjx_dlo.sim.transforms import rot_x, rot_y
 
@@ -250,31 +250,23 @@ def _definite(diag: jax.Array, upper: jax.Array) -> jax.Array:
 
 @jax.jit
 def _at_rest(fm: flex.FlexModel) -> dict[str, jax.Array]:
-    """The weightless bar's linear response at rest, from one block Cholesky factorisation of K_0, its Hessian over
-    the free vertices:
+    """The weightless bar's linear response at rest:
 
     - ``grip`` (2, 3) N/m: the derivative of the gripper's force along a rigid translation of the held vertices
-      along z, then x, the bar following as its equilibrium does (K_0 t = the force change on the free vertices);
+      along z, then x, the bar following as its equilibrium does (:func:`mjx_dlo.sim.implicit.at_equilibrium`:
+      one block Cholesky factorisation of K_0, its Hessian over the free vertices, and a block solve each);
     - ``k0`` and ``g``: K_0's blocks and those of G, K's derivative per metre of straight push along that
       equilibrium tangent (forward mode through :func:`mjx_dlo.sim.flex.hessian_blocks`).
     """
     x, held = fm.x0, fm.x0[fm.held]
 
-    def energy_gradient(y):
-        return jax.grad(lambda z: flex.energy(fm, z))(y)
-
-    k0 = flex.hessian_blocks(fm, x, 1.0)
-    factor = flex.block_cholesky(*k0)
-
     def tangent(direction):  # the equilibrium's change per metre of held translation along ``direction`` (3,)
-        u = jnp.zeros_like(x).at[fm.held].set(jnp.broadcast_to(direction, held.shape))
-        du = jax.jvp(energy_gradient, (x,), (u,))[1]
-        free = flex.block_solve(factor, -flex.on_free(fm, du).reshape(fm.n_free_layers, fm.block))
-        t = u.at[fm.free].add(free.reshape(-1, 3))
-        return t, jnp.sum(jax.jvp(energy_gradient, (x,), (t,))[1][fm.held], axis=0)
+        shift = jnp.broadcast_to(direction, held.shape)
+        t = jax.jvp(lambda h: implicit.at_equilibrium(fm, x, h), (held,), (shift,))[1]
+        return t, jax.jvp(lambda y: _grip(fm, y), (x,), (t,))[1]
 
     t, grip = jax.vmap(tangent)(jnp.eye(3)[jnp.array([2, 0])])
-    g = jax.jvp(lambda y: flex.hessian_blocks(fm, y, 1.0), (x,), (-t[0],))[1]
+    k0, g = jax.jvp(lambda y: flex.hessian_blocks(fm, y, 1.0), (x,), (-t[0],))
     return {"grip": grip, "k0": k0, "g": g}
 
 
