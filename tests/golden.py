@@ -37,13 +37,7 @@ OFFSETS = np.array([
 ])
 
 
-#: The control step of the paths: :func:`mjx_dlo.sim.move_tcp_batch` compiled once, with the model an argument,
-#: as the environments and the goal generation run it. Called eagerly instead, its loops would be traced and
-#: compiled again on every control step (93 s for the 16 steps of the paths, against 35 s to compile this once).
-move_batch = jax.jit(sim.move_tcp_batch)
-
-
-def settle_paths(model: SceneModel, move=move_batch) -> np.ndarray:
+def settle_paths(model: SceneModel, move=sim.move_tcp_batch) -> np.ndarray:
     """The feature points (n_paths, n_steps, 4, 3), m, after each control step of the golden paths."""
     states = goals.start_states(model, ZETAS)
     quats = jax.vmap(workspace.tcp_quat)(jnp.asarray(ZETAS))

@@ -29,9 +29,12 @@ def recorded():
 
 
 def test_settled_points_match_the_golden_file(model, recorded):
-    """The golden paths' settled points equal the stored ones within 1e-9 m under the stored SIM_VERSION."""
+    """The golden paths' settled points equal the stored ones within 1e-9 m under the stored SIM_VERSION. The
+    paths' control steps, eager calls of ``sim.move_tcp_batch``, compile one program between them."""
     version, pts = recorded
+    programs = sim.move_tcp_batch._cache_size()
     check(golden.settle_paths(model), version, pts)
+    assert sim.move_tcp_batch._cache_size() == programs + 1
 
 
 def test_a_moved_result_fails_the_check(recorded):

@@ -16,6 +16,7 @@ from mjx_dlo.sim.scene import SceneModel
 from mjx_dlo.sim.types import SimState
 
 
+@functools.partial(jax.jit, static_argnames=("chunk", "inner", "mesh", "max_batch"))
 def move_tcp_batch(
     model: SceneModel,
     states: SimState,
@@ -42,7 +43,9 @@ def move_tcp_batch(
     that finishes after an odd count holds its slot for one more iteration: at 128 environments per device
     the rounds compute 11.7% more environment-iterations than are needed, against 6.2% with 1;
     ``benchmarks/RESULTS.md``, "Batching and packing".)
-    Follows ``model.opt`` as :func:`move_tcp` does.
+    Follows ``model.opt`` as :func:`move_tcp` does, and like it is compiled once per scene structure, options
+    and batch size (``chunk``, ``inner``, ``mesh`` and ``max_batch`` are static), so eager calls in a Python loop
+    reuse one program.
 
     ``mesh``: a 1-D device mesh to split the batch over (``jax.shard_map``): each device packs and settles
     its own share with no communication. On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
