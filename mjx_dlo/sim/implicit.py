@@ -58,11 +58,13 @@ def _at_equilibrium_jvp(primals, tangents):
     return x, dx.at[fm.held].set(dheld)
 
 
+@functools.partial(jax.jit, static_argnames=("iterations",))
 def smallest_eigenvalue(fm: flex.FlexModel, x: jax.Array, iterations: int = 30) -> jax.Array:
     """() the smallest eigenvalue of H over the free vertices at ``x`` (nvert, 3), N/m, by inverse iteration with
     H's block Cholesky factor (one factorisation, ``iterations`` block solves): positive while the equilibrium
     is stable, toward 0 at a buckling point, where the derivatives of :func:`at_equilibrium` (H^-1 times a
-    force) grow as its inverse; NaN past it (H not positive definite)."""
+    force) grow as its inverse; NaN past it (H not positive definite). Compiled once per bar structure and
+    ``iterations``."""
     factor = statics.newton_factor(fm, x, jnp.zeros((), x.dtype))
     u = jax.random.normal(jax.random.PRNGKey(0), (fm.n_free_layers, fm.block), x.dtype)
 

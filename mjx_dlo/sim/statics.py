@@ -7,6 +7,8 @@ the quartic line energy. All functions are pure, float64, and ``jit`` / ``vmap``
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -162,6 +164,7 @@ def residual_force(fm: flex.FlexModel, x: jax.Array) -> jax.Array:
     return jnp.max(jnp.abs(flex.on_free(fm, flex.elastic_force(fm, x) + flex.gravity_force(fm))))
 
 
+@functools.partial(jax.jit, static_argnames=("max_iter",))
 def solve_static(
     fm: flex.FlexModel,
     x: jax.Array,
@@ -173,7 +176,8 @@ def solve_static(
     """Static equilibrium of the bar with the held layer at ``held``, by :func:`newton_step` iterations.
 
     Warm-started at ``x`` (the previous equilibrium: the branch it is on decides which way a compressed
-    bar buckles).
+    bar buckles). Compiled once per bar structure and ``max_iter`` (the bar's arrays and ``xtol`` are
+    arguments), so eager calls in a Python loop reuse one program.
 
     Args:
       x: (nvert, 3) starting positions, m.  held: (n_held, 3) gripper-held vertex positions, m.
