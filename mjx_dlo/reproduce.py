@@ -191,7 +191,9 @@ def plan(todo: list[Job], cfgs: dict, goal_sets_missing: list[str], curves: int,
 
 
 def _about(seconds: float) -> str:
-    """A duration for the plan: minutes up to 2 h, hours beyond."""
+    """A duration for the plan: under a minute, minutes up to 2 h, hours beyond."""
+    if seconds < 30:
+        return "under 1 min"
     return f"about {seconds / 60:.0f} min" if seconds < 7200 else f"about {seconds / 3600:.0f} h"
 
 

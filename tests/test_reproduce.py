@@ -155,3 +155,12 @@ def test_a_subset_of_agents_makes_only_the_tables_it_completes():
     table2 = reproduce._available(reproduce.EVAL_ARGS, {"ac3", "ac6", "position:max", "orientation"})
     assert table2[0] == "--compare" and {"ac3", "ac6", "multiac6"} <= set(table2) and "--orientation" not in table2
     assert reproduce._available(reproduce.EVAL_ARGS, {"orientation"}) == []
+
+
+def test_plan_durations_never_read_zero():
+    """The plan's durations: Agent_o's 192,000 transitions (about 29 s of training) read "under 1 min", not
+    "about 0 min"; minutes up to 2 h, hours beyond."""
+    seconds = reproduce.SECONDS_PER_1K["orientation"] * 192
+    assert reproduce._about(seconds) == "under 1 min"
+    assert reproduce._about(120) == "about 2 min" and reproduce._about(7140) == "about 119 min"
+    assert reproduce._about(10800) == "about 3 h"
