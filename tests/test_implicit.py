@@ -149,14 +149,18 @@ def test_reverse_mode_equals_finite_differences(tight):
 def test_smallest_eigenvalue_reports_buckling(model):
     """H's smallest eigenvalue by inverse iteration equals the dense one, and pushing the weightless bar straight
     down toward its buckling onset (about 32.7 mm on this mesh) it falls toward zero (the derivatives, H^-1
-    times a force, grow as its inverse); past the onset the factorisation fails and it is NaN."""
+    times a force, grow as its inverse); past the onset the factorisation fails and it is NaN.
+    The eager calls in the loop compile at most one program each (none where an earlier test compiled it)."""
     fm = model.flex.replace(gravity=jnp.zeros(3))
     onset = beam.buckling_onset(model, step=2e-3)
     held = fm.x0[fm.held]
     lams, x = [], fm.x0
+    programs = statics.solve_static._cache_size(), implicit.smallest_eigenvalue._cache_size()
     for drop in (0.0, 0.5 * onset["drop"], onset["drop"] - 5e-4, onset["drop"] + 2e-3):
         x = statics.solve_static(fm, x, held.at[:, 2].add(-drop), xtol=1e-11, max_iter=100)[0]
         lams.append(float(implicit.smallest_eigenvalue(fm, x)))
+    grown = statics.solve_static._cache_size() - programs[0], implicit.smallest_eigenvalue._cache_size() - programs[1]
+    assert max(grown) <= 1, grown
     rest, half, near, past = lams
     assert rest == pytest.approx(onset["lowest_at_rest"], rel=1e-6), lams
     assert rest > half > near > 0.0, lams
