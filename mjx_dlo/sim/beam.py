@@ -95,13 +95,13 @@ def _weightless(model: SceneModel) -> flex.FlexModel:
     return model.flex.replace(gravity=jnp.zeros(3))
 
 
-# jitted with the bar as an argument: one program per mesh, shared by every measurement on it
-@jax.jit
+# statics.solve_static is compiled with the bar as an argument: one program per mesh and iteration budget,
+# shared by every measurement on it
 def _solve(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> jax.Array:
+    """The equilibrium to 1e-11 m."""
     return statics.solve_static(fm, x, held, xtol=1e-11, max_iter=100)[0]
 
 
-@jax.jit
 def _settle(fm: flex.FlexModel, x: jax.Array, held: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The equilibrium (to 1e-9 m) and whether it converged."""
     y, info = statics.solve_static(fm, x, held, xtol=1e-9, max_iter=400)
